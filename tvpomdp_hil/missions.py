@@ -1,0 +1,94 @@
+"""Missions in the local ENU frame (metres): the paper's built-in ones, generated deterministically.
+
+- ``track``: the USV's ordered waypoints (150 in the paper) along a sinuous line, then a final goal.
+- ``corridor``: the rover's start → goal run inside a safe corridor ``H_safe`` of given width around
+  an S-shaped centreline; everything else is ``H_unsafe``.
+
+Pure geometry; reading and writing mission files (QGC ``.plan``, WPL 110) lives with the edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Table
+
+
+@dataclass(frozen=True)
+class Mission:
+    """Waypoints to visit in order (the last is the goal) and, for corridor missions, ``H_safe``."""
+
+    kind: str
+    waypoints: np.ndarray  # (N, 2) east, north in metres
+    start: np.ndarray  # (2,)
+    corridor_centerline: np.ndarray | None = None  # (M, 2)
+    corridor_half_width_m: float = 0.0
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.waypoints[-1]
+
+    def leg_bearing(self, index: int) -> float:
+        """Bearing (rad, ENU: 0 = east, counter-clockwise) of the leg ending at waypoint ``index``."""
+        a = self.start if index == 0 else self.waypoints[index - 1]
+        b = self.waypoints[index]
+        return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+
+    def distance_to_corridor(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) from each point (…, 2) to the corridor centreline polyline."""
+        if self.corridor_centerline is None:
+            raise ValueError("mission has no corridor")
+        p = np.asarray(points, dtype=float)[..., None, :]
+        a = self.corridor_centerline[:-1]
+        b = self.corridor_centerline[1:]
+        ab = b - a
+        t = np.clip(np.sum((p - a) * ab, axis=-1) / np.sum(ab * ab, axis=-1), 0.0, 1.0)
+        closest = a + t[..., None] * ab
+        return np.min(np.linalg.norm(p - closest, axis=-1), axis=-1)
+
+    def in_safe(self, points: np.ndarray) -> np.ndarray:
+        """True where a point lies in ``H_safe`` (always True for missions without a corridor)."""
+        pts = np.asarray(points, dtype=float)
+        if self.corridor_centerline is None:
+            return np.ones(pts.shape[:-1], dtype=bool)
+        return self.distance_to_corridor(pts) <= self.corridor_half_width_m
+
+
+def track_mission(count: int, spacing_m: float, amplitude_m: float, wavelength_m: float) -> Mission:
+    """``count`` waypoints ``spacing_m`` apart in east along ``north = A sin(2π east / λ)``, then a goal."""
+    east = spacing_m * np.arange(1, count + 2)
+    north = amplitude_m * np.sin(2.0 * np.pi * east / wavelength_m)
+    wps = np.column_stack([east, north])
+    return Mission("track", wps, np.zeros(2))
+
+
+def corridor_mission(length_m: float, width_m: float, bend_m: float, waypoint_spacing_m: float) -> Mission:
+    """An S-bend corridor of ``length_m`` along east; guidance waypoints on its centreline end at the goal."""
+    s = np.linspace(0.0, length_m, 201)
+    north = bend_m * 0.5 * (1.0 - np.cos(2.0 * np.pi * s / length_m))
+    center = np.column_stack([s, north])
+    n_wp = max(1, int(round(length_m / waypoint_spacing_m)))
+    ws = np.linspace(length_m / n_wp, length_m, n_wp)
+    wps = np.column_stack([ws, bend_m * 0.5 * (1.0 - np.cos(2.0 * np.pi * ws / length_m))])
+    return Mission("corridor", wps, np.zeros(2), center, width_m / 2.0)
+
+
+def mission_from_table(tbl: Table) -> Mission:
+    kind = tbl.string("kind", choices=("track", "corridor"))
+    if kind == "track":
+        tbl.reject_unknown(["kind", "waypoints", "spacing_m", "amplitude_m", "wavelength_m"])
+        return track_mission(
+            tbl.integer("waypoints", lo=1, hi=10000),
+            tbl.number("spacing_m", lo=0.5, hi=10000.0),
+            tbl.number("amplitude_m", 0.0, lo=0.0),
+            tbl.number("wavelength_m", 1000.0, lo=1.0),
+        )
+    tbl.reject_unknown(["kind", "length_m", "width_m", "bend_m", "waypoint_spacing_m"])
+    return corridor_mission(
+        tbl.number("length_m", lo=1.0, hi=100000.0),
+        tbl.number("width_m", lo=0.1),
+        tbl.number("bend_m", 0.0),
+        tbl.number("waypoint_spacing_m", 10.0, lo=0.5),
+    )
