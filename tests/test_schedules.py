@@ -15,7 +15,7 @@ from tvpomdp_hil.schedules import FORMS, schedule_from_dict
 
 
 def one_piece(form: str, **params: float) -> dict:
-    return {"time_unit_s": 1.0, "clip": [-1e9 if False else 0.0, 1.0], "piece": [{"form": form, "start": 0.0, "end": 20.0, **params}]}
+    return {"time_unit_s": 1.0, "clip": [0.0, 1.0], "piece": [{"form": form, "start": 0.0, "end": 20.0, **params}]}
 
 
 FORMULAS = {
