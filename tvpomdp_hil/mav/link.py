@@ -1,0 +1,460 @@
+"""The one place in the project that opens MAVLink links.
+
+:func:`connect` takes mavutil-style strings (``udpin:H:P``, ``udpout:H:P``, ``udp:H:P``,
+``tcp:H:P``, ``tcpin:H:P``, ``/dev/ttyUSB0,57600`` or ``/dev/ttyUSB0`` with ``baud=``) and returns a
+:class:`Link`. pymavlink's ``mavutil`` is used only as a transport (sockets, serial ports, UDP client
+tracking); framing, parsing and packing are done by the Link's own MAVLink 2 ``ardupilotmega``
+parser, so that:
+
+* every frame in and out passes through :meth:`Link.add_tap` callbacks as raw bytes with a
+  monotonic arrival time (pymavlink's own tlog stays empty on UDP links);
+* corrupt input (bad CRC, bad prefix, unknown ids, bad signatures) is counted in
+  :attr:`Link.stats` and skipped, never raised;
+* the process-global dialect switch of ``mavutil.recv_msg`` never runs (see
+  :mod:`tvpomdp_hil.mav.dialect`).
+
+A Link never spawns threads: :meth:`Link.recv` waits with ``select`` up to the given timeout.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from tvpomdp_hil.errors import LinkError
+from tvpomdp_hil.mav.dialect import mavlink, mavutil, new_parser
+
+Direction = Literal["in", "out"]
+Tap = Callable[["RawFrame"], None]
+
+READ_CHUNK = 4096
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp epoch
+_HOST_PORT = re.compile(r"^(?P<host>[^:\s]*):(?P<port>\d{1,5})$")
+_NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcp")
+
+
+@dataclass(frozen=True, slots=True)
+class RawFrame:
+    """One MAVLink frame as it went over the wire; ``monotonic_ns`` is the arrival/send time."""
+
+    direction: Direction
+    data: bytes
+    monotonic_ns: int
+    msg_id: int
+    sysid: int
+    compid: int
+
+
+@dataclass(slots=True)
+class LinkStats:
+    frames_in: int = 0
+    frames_out: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    bad_frames: int = 0
+    """Frames or byte runs that did not decode (bad CRC, bad prefix, unknown id, bad signature)."""
+    bad_bytes: int = 0
+    parser_errors: int = 0
+    """Exceptions raised by pymavlink's parser that we caught."""
+    read_errors: int = 0
+    send_errors: int = 0
+    tap_errors: int = 0
+    last_error: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class LinkAddress:
+    """A validated connection string."""
+
+    url: str
+    kind: Literal["udpin", "udpout", "udp", "tcpin", "tcp", "serial"]
+    device: str
+    baud: int | None = None
+
+
+def parse_url(url: str, *, baud: int | None = None) -> LinkAddress:
+    """Validate a mavutil-style connection string; raise :class:`LinkError` naming it if bad."""
+    if not isinstance(url, str) or not url.strip():
+        raise LinkError(f"MAVLink URL {url!r}: empty; expected e.g. udpin:0.0.0.0:14550 or /dev/ttyUSB0,57600")
+    url = url.strip()
+    scheme, sep, rest = url.partition(":")
+    if sep and scheme in _NETWORK_SCHEMES:
+        m = _HOST_PORT.match(rest)
+        if not m:
+            raise LinkError(f"MAVLink URL {url!r}: expected {scheme}:HOST:PORT")
+        port = int(m["port"])
+        min_port = 0 if scheme in ("udpin", "udp", "tcpin") else 1
+        if not min_port <= port <= 65535:
+            raise LinkError(f"MAVLink URL {url!r}: port {port} out of range {min_port}..65535")
+        host = m["host"] or ("0.0.0.0" if scheme in ("udpin", "udp", "tcpin") else "")
+        if not host:
+            raise LinkError(f"MAVLink URL {url!r}: missing host")
+        return LinkAddress(url, scheme, f"{host}:{port}")  # type: ignore[arg-type]
+    if url.startswith("/") or re.match(r"^COM\d+", url, re.IGNORECASE):
+        device, _, baud_text = url.partition(",")
+        if baud_text:
+            if not baud_text.isdigit() or int(baud_text) <= 0:
+                raise LinkError(f"MAVLink URL {url!r}: baud {baud_text!r} is not a positive integer")
+            if baud is not None and baud != int(baud_text):
+                raise LinkError(f"MAVLink URL {url!r}: baud in URL ({baud_text}) disagrees with baud={baud}")
+            baud = int(baud_text)
+        if baud is not None and baud <= 0:
+            raise LinkError(f"MAVLink URL {url!r}: baud {baud} is not positive")
+        return LinkAddress(url, "serial", device, baud or 57600)
+    raise LinkError(
+        f"MAVLink URL {url!r}: unknown form; use udpin:H:P, udpout:H:P, udp:H:P, tcp:H:P, tcpin:H:P "
+        "or a serial device such as /dev/ttyUSB0,57600"
+    )
+
+
+class Link:
+    """An open MAVLink 2 link: non-blocking receive, send, raw-frame taps, error counters."""
+
+    def __init__(
+        self,
+        transport: Any,
+        address: LinkAddress,
+        *,
+        source_system: int = 255,
+        source_component: int = 190,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.address = address
+        self.stats = LinkStats()
+        self.eof = False
+        """True once a stream peer (TCP) closed the connection."""
+        self._conn = transport
+        self._clock_ns = clock_ns
+        self._mav = new_parser(source_system, source_component)
+        self._pending: deque[Any] = deque()
+        self._taps: list[Tap] = []
+        self._closed = False
+        if transport is not None:
+            # mavutil's TCP classes print and (maybe) reconnect on EOF/reset; we record it instead.
+            if hasattr(transport, "handle_eof"):
+                transport.handle_eof = self._on_eof
+            if hasattr(transport, "handle_disconnect"):
+                transport.handle_disconnect = self._on_eof
+
+    # ---------------------------------------------------------------- identity and taps
+    @property
+    def url(self) -> str:
+        return self.address.url
+
+    @property
+    def source_system(self) -> int:
+        return self._mav.srcSystem
+
+    @property
+    def source_component(self) -> int:
+        return self._mav.srcComponent
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """Bound (host, port) of a socket link, e.g. to learn the port of ``udpin:127.0.0.1:0``."""
+        sock = getattr(self._conn, "listen", None) or getattr(self._conn, "port", None)
+        try:
+            return sock.getsockname()[:2]  # type: ignore[union-attr]
+        except (AttributeError, OSError):
+            return None
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def add_tap(self, tap: Tap) -> None:
+        """Call ``tap(RawFrame)`` for every good frame received and every frame sent."""
+        self._taps.append(tap)
+
+    def remove_tap(self, tap: Tap) -> None:
+        if tap in self._taps:
+            self._taps.remove(tap)
+
+    def setup_signing(
+        self,
+        key: bytes,
+        *,
+        link_id: int = 0,
+        allow_unsigned: Callable[[Any, int], bool] | None = None,
+        initial_timestamp: int | None = None,
+    ) -> None:
+        """Sign outgoing frames and check incoming signatures with a 32-byte key."""
+        if not isinstance(key, bytes | bytearray) or len(key) != 32:
+            raise LinkError(f"signing_key: must be 32 bytes (e.g. sha256 of a passphrase), got {len(key)} bytes")
+        if not 0 <= link_id <= 255:
+            raise LinkError(f"signing link_id: must be 0..255, got {link_id}")
+        signing = self._mav.signing
+        signing.secret_key = bytes(key)
+        signing.sign_outgoing = True
+        signing.allow_unsigned_callback = allow_unsigned
+        signing.link_id = link_id
+        if initial_timestamp is None:
+            initial_timestamp = int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0) * 100_000)
+        signing.timestamp = initial_timestamp
+
+    # ---------------------------------------------------------------- receive
+    def recv(self, timeout_s: float | None = 0.0) -> Any | None:
+        """Next parsed message, waiting up to ``timeout_s`` (0 = poll, None = forever); None if none."""
+        if self._pending:
+            return self._pending.popleft()
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        while not self._closed:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            self._read_once(remaining)
+            if self._pending:
+                return self._pending.popleft()
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+        return None
+
+    def recv_all(self, timeout_s: float = 0.0) -> list[Any]:
+        """All messages available now (waiting up to ``timeout_s`` for the first one)."""
+        first = self.recv(timeout_s)
+        if first is None:
+            return []
+        out = [first]
+        self._drain_socket()
+        while self._pending:
+            out.append(self._pending.popleft())
+        return out
+
+    def feed(self, data: bytes, arrival_ns: int | None = None) -> list[Any]:
+        """Parse ``data`` as if it had arrived on this link; return the good messages (tests, replay)."""
+        before = len(self._pending)
+        self._ingest(bytes(data), self._clock_ns() if arrival_ns is None else arrival_ns)
+        out = [self._pending.pop() for _ in range(len(self._pending) - before)]
+        out.reverse()
+        return out
+
+    def _drain_socket(self, max_reads: int = 64) -> None:
+        for _ in range(max_reads):
+            if not self._read_once(0.0):
+                return
+
+    def _wait_readable(self, timeout_s: float | None) -> bool:
+        fd = getattr(self._conn, "fd", None)
+        if fd is None:
+            if timeout_s:
+                time.sleep(min(timeout_s, 0.01))
+            return True
+        try:
+            readable, _, _ = select.select([fd], [], [], timeout_s)
+        except (OSError, ValueError) as exc:
+            self._note_read_error(exc)
+            if timeout_s:
+                time.sleep(min(timeout_s, 0.01))
+            return False
+        return bool(readable)
+
+    def _read_once(self, timeout_s: float | None) -> bool:
+        """One select+read; True if bytes arrived."""
+        if self._conn is None or self._closed:
+            return False
+        if self.eof and self.address.kind == "tcp":  # peer gone, no reconnect: nothing to read
+            if timeout_s:
+                time.sleep(min(timeout_s, 0.05))
+            return False
+        if not self._wait_readable(timeout_s):
+            return False
+        try:
+            data = self._conn.recv(READ_CHUNK)
+        except OSError as exc:
+            self._note_read_error(exc)
+            return False
+        if not data:
+            self._on_empty_read()
+            return False
+        if isinstance(data, str):
+            data = data.encode("latin-1")
+        self._ingest(bytes(data), self._clock_ns())
+        return True
+
+    def _on_empty_read(self) -> None:
+        conn = self._conn
+        # A readable stream socket that returns no bytes means the peer closed it.
+        if conn.__class__.__name__ == "mavtcpin" and getattr(conn, "port", None) is not None:
+            try:
+                conn.port.close()
+            except OSError:
+                pass
+            conn.port = None
+            conn.fd = conn.listen.fileno()
+            self.eof = True
+        elif conn.__class__.__name__ == "mavtcp":
+            self._on_eof()
+
+    def _on_eof(self) -> None:
+        self.eof = True
+        conn = self._conn
+        if getattr(conn, "autoreconnect", False):
+            try:
+                conn.reconnect()
+                conn.fd = conn.port.fileno()
+                self.eof = False
+            except OSError as exc:
+                self._note_read_error(exc)
+        elif getattr(conn, "port", None) is not None and conn.__class__.__name__ == "mavtcp":
+            # stop select() from reporting the dead socket as readable forever
+            try:
+                conn.port.close()
+            except OSError:
+                pass
+            conn.fd = None
+
+    def _note_read_error(self, exc: BaseException) -> None:
+        self.stats.read_errors += 1
+        self.stats.last_error = f"{type(exc).__name__}: {exc}"
+
+    def _ingest(self, data: bytes, arrival_ns: int) -> None:
+        self.stats.bytes_in += len(data)
+        mav = self._mav
+        chunk: bytes = data
+        # Bounded: each parse_char call consumes >= 1 byte or returns None.
+        for _ in range(len(data) + 8):
+            try:
+                msg = mav.parse_char(chunk)
+            except Exception as exc:  # pymavlink raises MAVError, struct.error, ... on odd input
+                self.stats.parser_errors += 1
+                self.stats.bad_frames += 1
+                self.stats.last_error = f"{type(exc).__name__}: {exc}"
+                chunk = b""
+                continue
+            chunk = b""
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                self.stats.bad_frames += 1
+                self.stats.bad_bytes += len(getattr(msg, "data", b"") or b"")
+                continue
+            self.stats.frames_in += 1
+            self._pending.append(msg)
+            if self._taps:
+                self._tap(
+                    RawFrame("in", bytes(msg.get_msgbuf()), arrival_ns, msg.get_msgId(), msg.get_srcSystem(),
+                             msg.get_srcComponent())
+                )
+
+    def _tap(self, frame: RawFrame) -> None:
+        for tap in self._taps:
+            try:
+                tap(frame)
+            except Exception as exc:  # a logging failure must not stop the control loop
+                self.stats.tap_errors += 1
+                self.stats.last_error = f"tap {type(exc).__name__}: {exc}"
+
+    # ---------------------------------------------------------------- send
+    def send(self, msg: Any) -> bytes:
+        """Pack ``msg`` as MAVLink 2 (signed if signing is set up), write it, tap it; return the frame."""
+        if self._closed:
+            raise LinkError(f"{self.url}: link is closed")
+        try:
+            buf = bytes(msg.pack(self._mav))
+        except Exception as exc:
+            raise LinkError(f"{self.url}: cannot encode {msg.get_type()}: {exc}") from exc
+        self._mav.seq = (self._mav.seq + 1) % 256
+        try:
+            if self._conn is not None:
+                self._conn.write(buf)
+        except OSError as exc:
+            self.stats.send_errors += 1
+            self.stats.last_error = f"send {type(exc).__name__}: {exc}"
+        self.stats.frames_out += 1
+        self.stats.bytes_out += len(buf)
+        if self._taps:
+            self._tap(RawFrame("out", buf, self._clock_ns(), msg.get_msgId(), self._mav.srcSystem,
+                               self._mav.srcComponent))
+        return buf
+
+    # ---------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except Exception:
+                pass
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Link({self.url!r}, frames_in={self.stats.frames_in}, bad={self.stats.bad_frames})"
+
+
+def connect(
+    url: str,
+    *,
+    source_system: int = 255,
+    source_component: int = 190,
+    signing_key: bytes | None = None,
+    signing_link_id: int = 0,
+    allow_unsigned: Callable[[Any, int], bool] | None = None,
+    baud: int | None = None,
+    tcp_retries: int = 0,
+    autoreconnect: bool = False,
+    clock_ns: Callable[[], int] = time.monotonic_ns,
+) -> Link:
+    """Open a MAVLink 2 link from a mavutil-style string; :class:`LinkError` names the URL if it fails.
+
+    ``source_system`` 255 is ArduPilot's default ``MAV_GCS_SYSID``, so our heartbeats feed its GCS
+    failsafe. ``signing_key`` (32 bytes) signs everything we send and checks what we receive.
+    """
+    for name, value in (("source_system", source_system), ("source_component", source_component)):
+        if not isinstance(value, int) or not 1 <= value <= 255:
+            raise LinkError(f"{url!r}: {name} must be 1..255, got {value!r}")
+    address = parse_url(url, baud=baud)
+    mu = mavutil()
+    try:
+        if address.kind == "serial":
+            if not os.path.exists(address.device) and address.device.startswith("/"):
+                raise LinkError(f"MAVLink URL {url!r}: serial device {address.device} does not exist")
+            conn = mu.mavserial(
+                address.device, baud=address.baud, autoreconnect=autoreconnect,
+                source_system=source_system, source_component=source_component,
+            )
+        elif address.kind in ("udpin", "udp"):
+            conn = mu.mavudp(address.device, input=True, source_system=source_system,
+                             source_component=source_component)
+        elif address.kind == "udpout":
+            conn = mu.mavudp(address.device, input=False, source_system=source_system,
+                             source_component=source_component)
+        elif address.kind == "tcp":
+            conn = mu.mavtcp(address.device, autoreconnect=autoreconnect, source_system=source_system,
+                             source_component=source_component, retries=tcp_retries, reconnect_delay=0.2)
+        else:
+            conn = mu.mavtcpin(address.device, source_system=source_system, source_component=source_component)
+    except LinkError:
+        raise
+    except Exception as exc:  # OSError, serial.SerialException, ValueError, socket.gaierror ...
+        raise LinkError(f"cannot open MAVLink link {url!r}: {type(exc).__name__}: {exc}") from exc
+    link = Link(conn, address, source_system=source_system, source_component=source_component,
+                clock_ns=clock_ns)
+    if signing_key is not None:
+        try:
+            link.setup_signing(signing_key, link_id=signing_link_id, allow_unsigned=allow_unsigned)
+        except LinkError:
+            link.close()
+            raise
+    return link
+
+
+def offline_link(*, source_system: int = 255, source_component: int = 190,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> Link:
+    """A Link with no transport: :meth:`Link.feed` parses bytes, :meth:`Link.send` only packs and taps."""
+    return Link(None, LinkAddress("offline:", "udp", ""), source_system=source_system,
+                source_component=source_component, clock_ns=clock_ns)
+
+
+MAVLINK = mavlink
+__all__ = ["Link", "LinkAddress", "LinkStats", "RawFrame", "connect", "offline_link", "parse_url"]

@@ -1,0 +1,252 @@
+"""JSON schemas of the run log (schema encoding ``jsonschema``, message encoding ``json``).
+
+Foxglove well-known names are used where one fits so its panels work: ``foxglove.LocationFix``
+(Map panel) for fixes and ground truth, ``foxglove.Log`` (Log panel) for STATUSTEXT and events.
+Those two schemas are written here from Foxglove's documented field lists. Everything else uses our
+own ``tvpomdp.*`` schemas: they name the fields the loop is expected to write and allow extra ones,
+so the loop can add detail without a schema change.
+
+Helpers build messages in the right shape: :func:`stamp`, :func:`location_fix`, :func:`log_entry`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+# --------------------------------------------------------------------------- shared pieces
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "description": "Timestamp of the message",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0, "description": "whole seconds"},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999, "description": "nanoseconds"},
+    },
+    "required": ["sec", "nsec"],
+}
+_NUMBER_OR_NULL = {"type": ["number", "null"]}
+
+# Foxglove LocationFix.position_covariance_type
+COVARIANCE_UNKNOWN = 0
+COVARIANCE_APPROXIMATED = 1
+COVARIANCE_DIAGONAL_KNOWN = 2
+COVARIANCE_KNOWN = 3
+
+# Foxglove Log.level
+LOG_UNKNOWN, LOG_DEBUG, LOG_INFO, LOG_WARNING, LOG_ERROR, LOG_FATAL = range(6)
+
+LOCATION_FIX = {
+    "title": "foxglove.LocationFix",
+    "description": "A navigation satellite fix for any Global Navigation Satellite System",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string", "description": "Frame for the sensor"},
+        "latitude": {"type": "number", "description": "Latitude in degrees"},
+        "longitude": {"type": "number", "description": "Longitude in degrees"},
+        "altitude": {"type": "number", "description": "Altitude in metres"},
+        "position_covariance": {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": 9,
+            "maxItems": 9,
+            "description": "Position covariance (m²), row-major, east-north-up",
+        },
+        "position_covariance_type": {
+            "type": "integer",
+            "enum": [COVARIANCE_UNKNOWN, COVARIANCE_APPROXIMATED, COVARIANCE_DIAGONAL_KNOWN, COVARIANCE_KNOWN],
+            "description": "0 UNKNOWN, 1 APPROXIMATED, 2 DIAGONAL_KNOWN, 3 KNOWN",
+        },
+        "color": {
+            "type": "object",
+            "properties": {k: {"type": "number", "minimum": 0, "maximum": 1} for k in ("r", "g", "b", "a")},
+            "description": "Optional display colour",
+        },
+    },
+    "required": [
+        "timestamp", "frame_id", "latitude", "longitude", "altitude", "position_covariance",
+        "position_covariance_type",
+    ],
+}
+
+LOG = {
+    "title": "foxglove.Log",
+    "description": "A log message",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "level": {
+            "type": "integer",
+            "enum": [LOG_UNKNOWN, LOG_DEBUG, LOG_INFO, LOG_WARNING, LOG_ERROR, LOG_FATAL],
+            "description": "0 UNKNOWN, 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL",
+        },
+        "message": {"type": "string"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string"},
+        "line": {"type": "integer", "minimum": 0},
+        "kind": {"type": "string", "description": "(tvpomdp) event kind, e.g. link_lost"},
+        "data": {"type": "object", "description": "(tvpomdp) structured event details"},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
+
+def _own(title: str, description: str, properties: dict[str, Any], required: list[str] | None = None) -> dict:
+    return {
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {"timestamp": _TIME, **properties},
+        "required": required or [],
+    }
+
+
+REJECTED_FIX = _own(
+    "tvpomdp.RejectedFix",
+    "A GNSS fix the controller refused to feed to the estimator",
+    {
+        "latitude": _NUMBER_OR_NULL,
+        "longitude": _NUMBER_OR_NULL,
+        "altitude": _NUMBER_OR_NULL,
+        "fix_type": {"type": "integer"},
+        "reason": {"type": "string", "description": "nan | no_3d_fix | jump | time_backwards | ..."},
+    },
+    ["reason"],
+)
+TRUTH_T = _own(
+    "tvpomdp.TruthT",
+    "True transition probability T_t as sent by the simulator",
+    {"t_s": {"type": "number", "description": "scenario time, s"}, "T": {"type": "number", "minimum": 0, "maximum": 1}},
+    ["T"],
+)
+ESTIMATE = _own(
+    "tvpomdp.Estimate",
+    "The estimator's T-hat and the evidence weights behind it",
+    {
+        "t_s": {"type": "number"},
+        "estimator": {"type": "string"},
+        "T_hat": {"type": "number", "minimum": 0, "maximum": 1},
+        "z": {"type": ["number", "null"], "description": "evidence of the newest step"},
+        "weights": {"type": "array", "items": {"type": "number"}},
+    },
+    ["T_hat"],
+)
+BELIEF = _own(
+    "tvpomdp.Belief",
+    "Summary of the belief over grid states",
+    {
+        "t_s": {"type": "number"},
+        "entropy": {"type": "number"},
+        "map_state": {"type": ["integer", "null"]},
+        "map_probability": {"type": "number"},
+        "mean_east_m": {"type": "number"},
+        "mean_north_m": {"type": "number"},
+    },
+)
+DECISION = _own(
+    "tvpomdp.Decision",
+    "One planning decision",
+    {
+        "t_s": {"type": "number"},
+        "step": {"type": "integer"},
+        "action": {"type": ["integer", "string", "array", "object"]},
+        "value": {"type": ["number", "null"]},
+        "latency_ms": {"type": "number", "description": "fix arrival to setpoint send, ms"},
+        "waypoint_index": {"type": "integer"},
+        "reward": {"type": "number"},
+    },
+)
+SETPOINT = _own(
+    "tvpomdp.Setpoint",
+    "A setpoint sent to the autopilot",
+    {
+        "heading_rad": {"type": "number", "description": "course, rad clockwise from north"},
+        "speed_mps": {"type": "number"},
+        "sent": {"type": "boolean", "description": "false if commanding was not allowed"},
+    },
+    ["heading_rad", "speed_mps"],
+)
+GENERIC = {"title": "tvpomdp.Record", "type": "object"}
+
+SCHEMAS: dict[str, dict] = {
+    s["title"]: s for s in (LOCATION_FIX, LOG, REJECTED_FIX, TRUTH_T, ESTIMATE, BELIEF, DECISION, SETPOINT, GENERIC)
+}
+
+# Default schema per topic (others fall back to tvpomdp.Record unless the writer is told).
+TOPIC_SCHEMA: dict[str, str] = {
+    "/fix": "foxglove.LocationFix",
+    "/truth/position": "foxglove.LocationFix",
+    "/fix/rejected": "tvpomdp.RejectedFix",
+    "/truth/T": "tvpomdp.TruthT",
+    "/estimate": "tvpomdp.Estimate",
+    "/belief": "tvpomdp.Belief",
+    "/decision": "tvpomdp.Decision",
+    "/setpoint": "tvpomdp.Setpoint",
+    "/event": "foxglove.Log",
+    "/statustext": "foxglove.Log",
+}
+
+
+# --------------------------------------------------------------------------- message helpers
+def stamp(t_ns: int) -> dict[str, int]:
+    """Foxglove time object from integer nanoseconds."""
+    t_ns = int(t_ns)
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def location_fix(
+    t_ns: int,
+    lat_deg: float,
+    lon_deg: float,
+    alt_m: float,
+    *,
+    h_sigma_m: float | None = None,
+    v_sigma_m: float | None = None,
+    frame_id: str = "gps",
+) -> dict[str, Any]:
+    """A ``foxglove.LocationFix`` message; diagonal covariance when 1-σ accuracies are known."""
+    cov = [0.0] * 9
+    cov_type = COVARIANCE_UNKNOWN
+    if h_sigma_m is not None and math.isfinite(h_sigma_m):
+        cov[0] = cov[4] = float(h_sigma_m) ** 2
+        vs = v_sigma_m if v_sigma_m is not None and math.isfinite(v_sigma_m) else h_sigma_m
+        cov[8] = float(vs) ** 2
+        cov_type = COVARIANCE_DIAGONAL_KNOWN
+    return {
+        "timestamp": stamp(t_ns),
+        "frame_id": frame_id,
+        "latitude": float(lat_deg),
+        "longitude": float(lon_deg),
+        "altitude": float(alt_m),
+        "position_covariance": cov,
+        "position_covariance_type": cov_type,
+    }
+
+
+def log_level_from_mav_severity(severity: int) -> int:
+    """MAV_SEVERITY (0 EMERGENCY .. 7 DEBUG) → Foxglove Log level."""
+    if severity <= 1:
+        return LOG_FATAL
+    if severity <= 3:
+        return LOG_ERROR
+    if severity == 4:
+        return LOG_WARNING
+    if severity <= 6:
+        return LOG_INFO
+    return LOG_DEBUG
+
+
+def log_entry(
+    t_ns: int, message: str, *, level: int = LOG_INFO, name: str = "tvpomdp", kind: str | None = None,
+    data: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """A ``foxglove.Log`` message (with optional event ``kind``/``data``)."""
+    entry: dict[str, Any] = {
+        "timestamp": stamp(t_ns), "level": int(level), "message": str(message), "name": name, "file": "", "line": 0,
+    }
+    if kind is not None:
+        entry["kind"] = kind
+    if data:
+        entry["data"] = data
+    return entry
