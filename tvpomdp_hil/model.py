@@ -1,0 +1,473 @@
+"""The TV-POMDP model on a metric grid: frame, grid, transition kernels, GPS likelihood, rewards.
+
+States
+    Cells of a uniform grid of side ``cell_m`` laid over a local metric *frame*: an origin in the
+    mission's ENU frame and a bearing ``β`` (rad, ENU, counter-clockwise from east). Frame
+    coordinates are ``u`` (along ``β``) and ``v`` (to the left of ``β``). A grid is a window of
+    ``n_along × n_cross`` cells starting at ``(u0, v0)``; cell ``(i, j)`` has its centre at
+    ``u0 + (i + ½)c, v0 + (j + ½)c`` and flat index ``i·n_cross + j``. Windows move by whole cells
+    (exact, no resampling) or are re-gridded by mass-conserving bilinear splitting.
+
+Transitions
+    One decision step of ``Δ = decision_step_s`` seconds under action ``a`` (speed ``v_a``, course
+    offset ``o_a`` relative to the reference bearing) moves the vehicle by ``v_a Δ`` along the
+    course: exactly (*nominal*, probability ``T_t``), or along the course rotated by ``θ``
+    (*deviated*, probability ``1 − T_t``), ``θ ~ N(0, σ²)`` clipped to ``±clip`` (point masses
+    ``Φ(−clip/σ)`` at the bounds, as the SITL and :mod:`tvpomdp_hil.evidence` draw it) or, with
+    ``deviation_kind="truncated"``, renormalised on ``(−clip, clip)``. So
+
+        ``T_t(s, a, ·) = T_t · N_a(s, ·) + (1 − T_t) · D_a(s, ·)``
+
+    with ``N_a`` and ``D_a`` fixed. On a uniform grid both are translation invariant: each is a
+    :class:`Stencil`, a short list of cell offsets and weights. ``N_a`` is the bilinear split of the
+    displaced cell centre onto its four neighbours (the mean displacement is exactly ``v_a Δ``);
+    ``D_a`` is the same split over a quadrature of ``θ`` (equal-width bins on ``[−clip, clip]``,
+    each node at its bin's conditional mean, weighted by its exact Gaussian mass, plus the two clip
+    masses). ``T_t`` enters only as the scalar mixing weight. On a finite grid the mass a stencil
+    carries past the edge goes to one absorbing *outside* state (:func:`kernel_matrix`); rows sum
+    to one exactly.
+
+Observations
+    A GPS fix ``z`` (ENU, m) with isotropic noise ``σ``: ``Ω(z | s')`` is the cell average of
+    ``N(z; x, σ² I)``, i.e. the Gaussian mass of the cell around ``z``, which factorises into a
+    ``u`` and a ``v`` factor in any rotated frame (:func:`gps_likelihood`, O(n_along + n_cross) to
+    build). An average of ``n`` fixes is the same with ``σ/√n``.
+
+Rewards (the paper's, per decision step; the geometry the planner evaluates them on)
+    * USV: ``+reward.waypoint`` for each mission waypoint reached in order within
+      ``reward.radius_m``, ``+reward.goal`` at the final goal — a function of the step's straight
+      path segment, see :func:`waypoint_crossing_rewards`;
+    * rover: ``reward.safe_step`` per step that ends in ``H_safe``, ``reward.unsafe_step`` per step
+      that ends in ``H_unsafe`` (:func:`step_cost_cells`), ``+reward.goal`` on reaching the goal.
+    How the planner keeps "in order" and mission progress is described in :mod:`tvpomdp_hil.planning`.
+
+Pure numpy/scipy: no I/O, no clocks, no global random state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.special import ndtr
+
+from .missions import Mission
+from .profiles import Action, VehicleProfile
+
+__all__ = [
+    "DEVIATION_KINDS",
+    "Grid",
+    "LegFrame",
+    "Stencil",
+    "TransitionModel",
+    "deviation_quadrature",
+    "gps_likelihood",
+    "kernel_matrix",
+    "motion_stencils",
+    "splat_stencil",
+    "step_cost_cells",
+    "waypoint_crossing_rewards",
+]
+
+DEVIATION_KINDS = ("clipped", "truncated")
+
+
+# --------------------------------------------------------------------------------------------------
+# frame and grid
+
+
+@dataclass(frozen=True)
+class LegFrame:
+    """A local metric frame: ``origin`` (ENU, m) and ``bearing_rad`` of its ``u`` axis (ENU, CCW from east)."""
+
+    origin: np.ndarray
+    bearing_rad: float
+
+    @property
+    def axes(self) -> np.ndarray:
+        """Rows ``e_u``, ``e_v`` as ENU unit vectors."""
+        c, s = math.cos(self.bearing_rad), math.sin(self.bearing_rad)
+        return np.array([[c, s], [-s, c]])
+
+    def to_frame(self, points_enu: np.ndarray) -> np.ndarray:
+        """ENU points ``(…, 2)`` → frame ``(u, v)`` (m)."""
+        return (np.asarray(points_enu, dtype=float) - self.origin) @ self.axes.T
+
+    def to_enu(self, points_uv: np.ndarray) -> np.ndarray:
+        """Frame points ``(…, 2)`` → ENU (m)."""
+        return np.asarray(points_uv, dtype=float) @ self.axes + self.origin
+
+    def rotate_to_frame(self, vectors_enu: np.ndarray) -> np.ndarray:
+        return np.asarray(vectors_enu, dtype=float) @ self.axes.T
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A window of ``n_along × n_cross`` square cells of side ``cell_m`` in ``frame``, from ``(u0, v0)``."""
+
+    frame: LegFrame
+    u0: float
+    v0: float
+    cell_m: float
+    n_along: int
+    n_cross: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n_along, self.n_cross)
+
+    @property
+    def size(self) -> int:
+        return self.n_along * self.n_cross
+
+    @property
+    def u_centres(self) -> np.ndarray:
+        return self.u0 + (np.arange(self.n_along) + 0.5) * self.cell_m
+
+    @property
+    def v_centres(self) -> np.ndarray:
+        return self.v0 + (np.arange(self.n_cross) + 0.5) * self.cell_m
+
+    def centres_uv(self) -> np.ndarray:
+        """Cell centres in frame coordinates, ``(n_along, n_cross, 2)``."""
+        uu, vv = np.meshgrid(self.u_centres, self.v_centres, indexing="ij")
+        return np.stack([uu, vv], axis=-1)
+
+    def centres_enu(self) -> np.ndarray:
+        """Cell centres in ENU, ``(n_along, n_cross, 2)``."""
+        return self.frame.to_enu(self.centres_uv())
+
+    def fractional_index(self, points_uv: np.ndarray) -> np.ndarray:
+        """Continuous ``(i, j)`` of frame points, cell centres at integers."""
+        p = np.asarray(points_uv, dtype=float)
+        return np.stack([(p[..., 0] - self.u0) / self.cell_m - 0.5, (p[..., 1] - self.v0) / self.cell_m - 0.5], -1)
+
+    def shifted(self, di: int, dj: int) -> Grid:
+        """The same grid moved by whole cells (exact: cell ``(i, j)`` of the new one is ``(i+di, j+dj)``)."""
+        return Grid(self.frame, self.u0 + di * self.cell_m, self.v0 + dj * self.cell_m, self.cell_m, self.n_along, self.n_cross)
+
+    @staticmethod
+    def around(frame: LegFrame, centre_uv: np.ndarray, cell_m: float, n_along: int, n_cross: int,
+               along_fraction: float = 0.5) -> Grid:
+        """A grid whose cell ``(⌊along_fraction·n_along⌋, ⌊n_cross/2⌋)`` holds ``centre_uv``, snapped to whole cells of the frame."""
+        i0 = int(along_fraction * n_along)
+        j0 = n_cross // 2
+        u0 = math.floor(float(centre_uv[0]) / cell_m) * cell_m - i0 * cell_m
+        v0 = math.floor(float(centre_uv[1]) / cell_m) * cell_m - j0 * cell_m
+        return Grid(frame, u0, v0, cell_m, n_along, n_cross)
+
+
+# --------------------------------------------------------------------------------------------------
+# stencils (translation-invariant sparse kernels)
+
+
+@dataclass(frozen=True)
+class Stencil:
+    """A translation-invariant kernel: from any cell ``(i, j)`` weight ``w[k]`` goes to ``(i+di[k], j+dj[k])``."""
+
+    di: np.ndarray
+    dj: np.ndarray
+    w: np.ndarray
+
+    def __post_init__(self) -> None:
+        for a in (self.di, self.dj, self.w):
+            a.setflags(write=False)
+
+    @property
+    def reach(self) -> int:
+        """Largest |offset| in cells (0 for an empty stencil)."""
+        return int(max(np.abs(self.di).max(initial=0), np.abs(self.dj).max(initial=0)))
+
+    def mean_offset_m(self, cell_m: float) -> np.ndarray:
+        """Expected displacement ``(u, v)`` in metres."""
+        return np.array([np.dot(self.w, self.di), np.dot(self.w, self.dj)]) * cell_m
+
+    def covariance_m2(self, cell_m: float) -> np.ndarray:
+        d = np.stack([self.di, self.dj], -1) * cell_m
+        mu = self.w @ d
+        x = d - mu
+        return (x * self.w[:, None]).T @ x
+
+    def mixed(self, weight: float, other: Stencil, other_weight: float) -> Stencil:
+        """``weight·self + other_weight·other`` as one stencil (offsets merged)."""
+        return _merge(np.concatenate([self.di, other.di]), np.concatenate([self.dj, other.dj]),
+                      np.concatenate([weight * self.w, other_weight * other.w]))
+
+    def apply_push(self, mass: np.ndarray, margin: int) -> np.ndarray:
+        """Push a mass array ``(n_a, n_c)`` through the stencil into a zero-padded ``(n_a+2m, n_c+2m)`` array."""
+        na, nc = mass.shape
+        out = np.zeros((na + 2 * margin, nc + 2 * margin))
+        for di, dj, w in zip(self.di.tolist(), self.dj.tolist(), self.w.tolist(), strict=True):
+            out[margin + di : margin + di + na, margin + dj : margin + dj + nc] += w * mass
+        return out
+
+
+def _merge(di: np.ndarray, dj: np.ndarray, w: np.ndarray, tol: float = 0.0) -> Stencil:
+    keep = w > tol
+    di, dj, w = di[keep].astype(np.int64), dj[keep].astype(np.int64), w[keep]
+    if di.size == 0:
+        return Stencil(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    key = np.stack([di, dj], -1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    ww = np.bincount(inv.ravel(), weights=w, minlength=len(uniq))
+    return Stencil(uniq[:, 0].copy(), uniq[:, 1].copy(), ww)
+
+
+def splat_stencil(offsets_cells: np.ndarray, weights: np.ndarray) -> Stencil:
+    """Bilinear split of continuous offsets ``(K, 2)`` (in cells) with weights ``(K,)`` onto integer offsets.
+
+    Each offset's weight goes to the four surrounding lattice points in proportion to the opposite
+    rectangle's area, which keeps the total and the mean exactly.
+    """
+    off = np.asarray(offsets_cells, dtype=float).reshape(-1, 2)
+    w = np.asarray(weights, dtype=float).ravel()
+    base = np.floor(off)
+    fr = off - base
+    b = base.astype(np.int64)
+    di = np.concatenate([b[:, 0], b[:, 0] + 1, b[:, 0], b[:, 0] + 1])
+    dj = np.concatenate([b[:, 1], b[:, 1], b[:, 1] + 1, b[:, 1] + 1])
+    ww = np.concatenate([
+        w * (1 - fr[:, 0]) * (1 - fr[:, 1]),
+        w * fr[:, 0] * (1 - fr[:, 1]),
+        w * (1 - fr[:, 0]) * fr[:, 1],
+        w * fr[:, 0] * fr[:, 1],
+    ])
+    # drop exact zeros (on-lattice offsets) and round-off dust
+    return _merge(di, dj, ww, tol=1e-15)
+
+
+def deviation_quadrature(sigma_rad: float, clip_rad: float, n: int = 15,
+                         kind: str = "clipped") -> tuple[np.ndarray, np.ndarray]:
+    """Nodes ``θ`` (rad) and weights summing to one for the deviation law.
+
+    ``n`` equal bins on ``[−clip, clip]``, each node at its bin's conditional mean with the bin's
+    exact Gaussian mass; ``kind="clipped"`` adds the two point masses ``Φ(−clip/σ)`` at ``±clip``,
+    ``kind="truncated"`` renormalises instead.
+    """
+    if kind not in DEVIATION_KINDS:
+        raise ValueError(f"deviation kind must be one of {DEVIATION_KINDS}, got {kind!r}")
+    if not (sigma_rad > 0 and clip_rad > 0 and n >= 1):
+        raise ValueError(f"need sigma > 0, clip > 0, n >= 1; got {sigma_rad}, {clip_rad}, {n}")
+    edges = np.linspace(-clip_rad, clip_rad, n + 1) / sigma_rad
+    mass = ndtr(edges[1:]) - ndtr(edges[:-1])
+    pdf = np.exp(-0.5 * edges**2) / math.sqrt(2 * math.pi)
+    nodes = sigma_rad * (pdf[:-1] - pdf[1:]) / np.where(mass > 0, mass, 1.0)
+    nodes = np.where(mass > 0, nodes, 0.5 * sigma_rad * (edges[1:] + edges[:-1]))
+    if kind == "clipped":
+        tail = float(ndtr(-clip_rad / sigma_rad))
+        nodes = np.concatenate([[-clip_rad], nodes, [clip_rad]])
+        mass = np.concatenate([[tail], mass, [tail]])
+    return nodes, mass / mass.sum()
+
+
+def motion_stencils(distance_m: float, course_rad: float, sigma_rad: float, clip_rad: float, cell_m: float,
+                    n_quad: int = 15, kind: str = "clipped") -> tuple[Stencil, Stencil]:
+    """``(N, D)`` stencils of a straight move of ``distance_m`` along ``course_rad`` (frame angle)."""
+    nodes, wq = deviation_quadrature(sigma_rad, clip_rad, n_quad, kind)
+    d = distance_m / cell_m
+    nominal = splat_stencil(np.array([[d * math.cos(course_rad), d * math.sin(course_rad)]]), np.ones(1))
+    ang = course_rad + nodes
+    deviation = splat_stencil(np.stack([d * np.cos(ang), d * np.sin(ang)], -1), wq)
+    return nominal, deviation
+
+
+@dataclass
+class TransitionModel:
+    """The fixed parts ``N_a``, ``D_a`` of the TV-POMDP kernel for a profile's actions on cells of ``cell_m``.
+
+    Actions' courses are frame angles (course offset relative to the frame's bearing).
+    :meth:`stencils_for` builds (and caches) the pair for a frame rotated against the reference
+    bearing, e.g. for a belief kept in a frame other than the leg the action was chosen on.
+    """
+
+    actions: tuple[Action, ...]
+    step_s: float
+    cell_m: float
+    sigma_rad: float
+    clip_rad: float
+    n_quad: int = 15
+    kind: str = "clipped"
+    nominal: tuple[Stencil, ...] = field(init=False)
+    deviation: tuple[Stencil, ...] = field(init=False)
+    _cache: dict[tuple[int, int], tuple[Stencil, Stencil]] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        pairs = [self._build(a, 0.0) for a in self.actions]
+        self.nominal = tuple(p[0] for p in pairs)
+        self.deviation = tuple(p[1] for p in pairs)
+        self._cache = {}
+
+    @classmethod
+    def from_profile(cls, profile: VehicleProfile, cell_m: float | None = None, n_quad: int = 15,
+                     kind: str = "clipped") -> TransitionModel:
+        return cls(profile.actions, profile.decision_step_s, cell_m or profile.planner.cell_m,
+                   profile.disturbance.sigma_rad, profile.disturbance.clip_rad, n_quad, kind)
+
+    def _build(self, a: Action, rotation_rad: float) -> tuple[Stencil, Stencil]:
+        return motion_stencils(a.speed_mps * self.step_s, a.course_offset_rad + rotation_rad, self.sigma_rad,
+                               self.clip_rad, self.cell_m, self.n_quad, self.kind)
+
+    @property
+    def reach_cells(self) -> int:
+        """Largest offset any stencil reaches (cells)."""
+        return max(max(s.reach for s in self.nominal), max(s.reach for s in self.deviation))
+
+    def displacement_m(self, action_index: int) -> np.ndarray:
+        """Nominal displacement ``(u, v)`` (m) of one step in the reference frame."""
+        a = self.actions[action_index]
+        d = a.speed_mps * self.step_s
+        return np.array([d * math.cos(a.course_offset_rad), d * math.sin(a.course_offset_rad)])
+
+    def stencils_for(self, action_index: int, rotation_rad: float = 0.0) -> tuple[Stencil, Stencil]:
+        """``(N_a, D_a)`` in a frame whose bearing is ``rotation_rad`` less than the action's reference bearing."""
+        key = (action_index, int(round(rotation_rad * 1e6)))
+        if key[1] == 0:
+            return self.nominal[action_index], self.deviation[action_index]
+        if key not in self._cache:
+            if len(self._cache) > 4096:
+                self._cache.clear()
+            self._cache[key] = self._build(self.actions[action_index], rotation_rad)
+        return self._cache[key]
+
+    def stencil(self, action_index: int, T: float, rotation_rad: float = 0.0) -> Stencil:
+        """The mixed kernel ``T·N_a + (1−T)·D_a`` as one stencil."""
+        n, d = self.stencils_for(action_index, rotation_rad)
+        return n.mixed(T, d, 1.0 - T)
+
+
+def kernel_matrix(grid: Grid, stencil: Stencil) -> sp.csr_matrix:
+    """``(S+1, S+1)`` row-stochastic matrix of a stencil on a finite grid; state ``S`` is the absorbing outside."""
+    na, nc = grid.shape
+    S = grid.size
+    ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
+    ii, jj = ii.ravel(), jj.ravel()
+    rows, cols, vals = [], [], []
+    for di, dj, w in zip(stencil.di, stencil.dj, stencil.w, strict=True):
+        ti, tj = ii + di, jj + dj
+        inside = (ti >= 0) & (ti < na) & (tj >= 0) & (tj < nc)
+        rows.append(np.arange(S))
+        cols.append(np.where(inside, ti * nc + tj, S))
+        vals.append(np.full(S, w))
+    rows.append(np.array([S]))
+    cols.append(np.array([S]))
+    vals.append(np.array([1.0]))
+    m = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(S + 1, S + 1))
+    return m.tocsr()  # duplicates (several stencil points outside) are summed
+
+
+# --------------------------------------------------------------------------------------------------
+# observation
+
+
+def _axis_mass(centres: np.ndarray, half: float, z: float, sigma: float) -> np.ndarray:
+    if sigma <= 0:
+        return (np.abs(centres - z) <= half).astype(float)
+    return ndtr((centres + half - z) / sigma) - ndtr((centres - half - z) / sigma)
+
+
+def gps_likelihood(grid: Grid, fix_enu: np.ndarray, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Separable ``Ω(z | s)`` for a fix: ``(l_u (n_along,), l_v (n_cross,))``, ``Ω = outer(l_u, l_v) / c²``.
+
+    Each factor is the Gaussian mass of the cell's extent around the fix; the product is the cell
+    average of ``N(z; x, σ² I)`` times the cell area (a constant that the Bayes update cancels).
+    """
+    zu, zv = grid.frame.to_frame(np.asarray(fix_enu, dtype=float))
+    h = 0.5 * grid.cell_m
+    return _axis_mass(grid.u_centres, h, float(zu), sigma_m), _axis_mass(grid.v_centres, h, float(zv), sigma_m)
+
+
+# --------------------------------------------------------------------------------------------------
+# rewards
+
+
+def _capsule_interval(x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Interval of ``y`` with the point ``(x, y)`` within ``r`` of the segment ``(0,0)→(du,dv)`` (lo > hi: empty)."""
+    inf = np.inf
+    lo = np.full(x.shape, inf)
+    hi = np.full(x.shape, -inf)
+    # end disks
+    for cx, cy in ((np.zeros_like(du), np.zeros_like(dv)), (du, dv)):
+        h2 = r * r - (x - cx) ** 2
+        ok = h2 >= 0
+        h = np.sqrt(np.where(ok, h2, 0.0))
+        lo = np.where(ok, np.minimum(lo, cy - h), lo)
+        hi = np.where(ok, np.maximum(hi, cy + h), hi)
+    # band: projection in [0, L], perpendicular distance <= r
+    L = np.hypot(du, dv)
+    Ls = np.where(L > 0, L, 1.0)
+    cu, cv = du / Ls, dv / Ls
+    big = 1e12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok_u = np.abs(cu) > 1e-12
+        a1 = np.where(ok_u, (x * cv - r) / cu, -big)
+        a2 = np.where(ok_u, (x * cv + r) / cu, big)
+        # |cu| ~ 0 (pure lateral move): the band needs |x| <= r, y free (the t-range bounds it below)
+        lat_ok = np.where(ok_u, True, np.abs(x) <= r)
+        b_lo, b_hi = np.minimum(a1, a2), np.maximum(a1, a2)
+        ok_v = np.abs(cv) > 1e-12
+        t1 = np.where(ok_v, (0.0 - x * cu) / cv, -big)
+        t2 = np.where(ok_v, (L - x * cu) / cv, big)
+        t_ok = np.where(ok_v, True, (x * cu >= 0) & (x * cu <= L))
+        t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
+    band_lo = np.maximum(b_lo, t_lo)
+    band_hi = np.minimum(b_hi, t_hi)
+    band_ok = (L > 0) & lat_ok & t_ok & (band_lo <= band_hi)
+    lo = np.where(band_ok, np.minimum(lo, band_lo), lo)
+    hi = np.where(band_ok, np.maximum(hi, band_hi), hi)
+    return lo, hi
+
+
+def waypoint_crossing_rewards(u_rows: np.ndarray, grid: Grid, displacements: np.ndarray, outcome_action: np.ndarray,
+                              outcome_weight: np.ndarray, n_actions: int, waypoints_uv: np.ndarray,
+                              waypoint_values: np.ndarray, radius_m: float) -> np.ndarray:
+    """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
+
+    An outcome ``k`` (displacement ``displacements[k]`` (m, frame), belonging to action
+    ``outcome_action[k]`` with probability ``outcome_weight[k]``) started at a cell centre earns
+    ``waypoint_values[w]`` when its straight segment *crosses the station* of waypoint ``w`` forward
+    (``u`` goes from below ``u_w`` to at or above it) and passes within ``radius_m`` of it. A
+    waypoint is credited once along any path whose ``u`` never decreases — which the actions'
+    ``|course offset| ≤ 90°`` make (nearly) true — so the credit needs no memory in the state.
+    ``u_rows`` are the rows (indices into ``grid``) to evaluate. Cost is linear in the number of
+    (outcome, row, waypoint) crossings: each adds to a contiguous run of cells in ``v``.
+    """
+    rows = np.asarray(u_rows, dtype=np.int64)
+    nr, nc = rows.size, grid.n_cross
+    out = np.zeros((n_actions, nr, nc + 1))
+    wps = np.asarray(waypoints_uv, dtype=float).reshape(-1, 2)
+    if wps.size == 0 or rows.size == 0 or len(displacements) == 0:
+        return out[..., :nc]
+    uc = grid.u_centres[rows]
+    du = displacements[:, 0]
+    x = wps[None, None, :, 0] - uc[None, :, None]  # (1, R, W)  waypoint u relative to the start
+    cross = (x > 0) & (x <= du[:, None, None])  # (K, R, W)
+    k, r, w = np.nonzero(cross)
+    if k.size == 0:
+        return out[..., :nc]
+    lo, hi = _capsule_interval(x[0, r, w], du[k], displacements[k, 1], radius_m)
+    # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
+    vw = wps[w, 1]
+    c = grid.cell_m
+    j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
+    j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
+    j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
+    j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
+    ok = (j_lo <= j_hi) & (lo <= hi)
+    if not np.any(ok):
+        return out[..., :nc]
+    a = outcome_action[k[ok]]
+    val = outcome_weight[k[ok]] * waypoint_values[w[ok]]
+    base = (a * nr + r[ok]) * (nc + 1)
+    n = n_actions * nr * (nc + 1)
+    diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(base + j_hi[ok] + 1, weights=val, minlength=n)
+    out = np.cumsum(diff.reshape(n_actions, nr, nc + 1), axis=-1)
+    return out[..., :nc]
+
+
+def step_cost_cells(mission: Mission, points_enu: np.ndarray, safe_step: float, unsafe_step: float) -> np.ndarray:
+    """Per-step reward of ending a step at each point: ``safe_step`` in ``H_safe``, else ``unsafe_step``."""
+    if safe_step == 0.0 and unsafe_step == 0.0:
+        return np.zeros(np.asarray(points_enu).shape[:-1])
+    return np.where(mission.in_safe(points_enu), safe_step, unsafe_step).astype(float)
