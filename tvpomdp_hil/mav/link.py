@@ -60,6 +60,8 @@ class LinkStats:
     bad_frames: int = 0
     """Frames or byte runs that did not decode (bad CRC, bad prefix, unknown id, bad signature)."""
     bad_bytes: int = 0
+    unknown_frames: int = 0
+    """Well-formed frames with a message id outside the dialect (passed on; CRC cannot be checked)."""
     parser_errors: int = 0
     """Exceptions raised by pymavlink's parser that we caught."""
     read_errors: int = 0
@@ -224,10 +226,16 @@ class Link:
             out.append(self._pending.popleft())
         return out
 
-    def feed(self, data: bytes, arrival_ns: int | None = None) -> list[Any]:
-        """Parse ``data`` as if it had arrived on this link; return the good messages (tests, replay)."""
+    def feed(self, data: bytes, arrival_ns: int | None = None, *, queue: bool = False) -> list[Any]:
+        """Parse ``data`` as if it had arrived on this link and return the good messages.
+
+        With ``queue=True`` they also stay queued for :meth:`recv` (to drive a Vehicle from a
+        recording); otherwise they are only returned.
+        """
         before = len(self._pending)
         self._ingest(bytes(data), self._clock_ns() if arrival_ns is None else arrival_ns)
+        if queue:
+            return list(self._pending)[before:]
         out = [self._pending.pop() for _ in range(len(self._pending) - before)]
         out.reverse()
         return out
@@ -333,6 +341,8 @@ class Link:
                 self.stats.bad_bytes += len(getattr(msg, "data", b"") or b"")
                 continue
             self.stats.frames_in += 1
+            if msg.get_type().startswith("UNKNOWN_"):
+                self.stats.unknown_frames += 1
             self._pending.append(msg)
             if self._taps:
                 self._tap(
