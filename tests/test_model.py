@@ -45,7 +45,11 @@ def test_deviation_quadrature_matches_the_law(kind: str, sigma_deg: float, clip_
     assert np.dot(w, th) == pytest.approx(0.0, abs=1e-12)
     # bin means lose at most the within-bin variance (width²/12)
     width = 2 * c / 41
-    assert _clipped_var(s, c, kind) - width**2 / 12 - 1e-12 <= np.dot(w, th**2) <= _clipped_var(s, c, kind) + 1e-12
+    assert (
+        _clipped_var(s, c, kind) - width**2 / 12 - 1e-12
+        <= np.dot(w, th**2)
+        <= _clipped_var(s, c, kind) + 1e-12
+    )
     if kind == "clipped":
         assert w[0] == pytest.approx(ndtr(-c / s))
 
@@ -114,7 +118,9 @@ def _check_stochastic(m) -> None:
     T=st.floats(0.0, 1.0),
     kind=st.sampled_from(["clipped", "truncated"]),
 )
-def test_kernel_rows_sum_to_one_and_respect_support(n_along, n_cross, cell, dist, course, sigma_deg, clip_deg, T, kind) -> None:
+def test_kernel_rows_sum_to_one_and_respect_support(
+    n_along, n_cross, cell, dist, course, sigma_deg, clip_deg, T, kind
+) -> None:
     g = Grid(LegFrame(np.zeros(2), 0.3), -1.0, 2.0, cell, n_along, n_cross)
     n, d = motion_stencils(dist, course, math.radians(sigma_deg), math.radians(clip_deg), cell, 7, kind)
     mix = n.mixed(T, d, 1 - T)

@@ -142,15 +142,30 @@ class Grid:
     def fractional_index(self, points_uv: np.ndarray) -> np.ndarray:
         """Continuous ``(i, j)`` of frame points, cell centres at integers."""
         p = np.asarray(points_uv, dtype=float)
-        return np.stack([(p[..., 0] - self.u0) / self.cell_m - 0.5, (p[..., 1] - self.v0) / self.cell_m - 0.5], -1)
+        return np.stack(
+            [(p[..., 0] - self.u0) / self.cell_m - 0.5, (p[..., 1] - self.v0) / self.cell_m - 0.5], -1
+        )
 
     def shifted(self, di: int, dj: int) -> Grid:
         """The same grid moved by whole cells (exact: cell ``(i, j)`` of the new one is ``(i+di, j+dj)``)."""
-        return Grid(self.frame, self.u0 + di * self.cell_m, self.v0 + dj * self.cell_m, self.cell_m, self.n_along, self.n_cross)
+        return Grid(
+            self.frame,
+            self.u0 + di * self.cell_m,
+            self.v0 + dj * self.cell_m,
+            self.cell_m,
+            self.n_along,
+            self.n_cross,
+        )
 
     @staticmethod
-    def around(frame: LegFrame, centre_uv: np.ndarray, cell_m: float, n_along: int, n_cross: int,
-               along_fraction: float = 0.5) -> Grid:
+    def around(
+        frame: LegFrame,
+        centre_uv: np.ndarray,
+        cell_m: float,
+        n_along: int,
+        n_cross: int,
+        along_fraction: float = 0.5,
+    ) -> Grid:
         """A grid whose cell ``(⌊along_fraction·n_along⌋, ⌊n_cross/2⌋)`` holds ``centre_uv``, snapped to whole cells of the frame."""
         i0 = int(along_fraction * n_along)
         j0 = n_cross // 2
@@ -192,8 +207,11 @@ class Stencil:
 
     def mixed(self, weight: float, other: Stencil, other_weight: float) -> Stencil:
         """``weight·self + other_weight·other`` as one stencil (offsets merged)."""
-        return _merge(np.concatenate([self.di, other.di]), np.concatenate([self.dj, other.dj]),
-                      np.concatenate([weight * self.w, other_weight * other.w]))
+        return _merge(
+            np.concatenate([self.di, other.di]),
+            np.concatenate([self.dj, other.dj]),
+            np.concatenate([weight * self.w, other_weight * other.w]),
+        )
 
     def apply_push(self, mass: np.ndarray, margin: int) -> np.ndarray:
         """Push a mass array ``(n_a, n_c)`` through the stencil into a zero-padded ``(n_a+2m, n_c+2m)`` array."""
@@ -228,18 +246,21 @@ def splat_stencil(offsets_cells: np.ndarray, weights: np.ndarray) -> Stencil:
     b = base.astype(np.int64)
     di = np.concatenate([b[:, 0], b[:, 0] + 1, b[:, 0], b[:, 0] + 1])
     dj = np.concatenate([b[:, 1], b[:, 1], b[:, 1] + 1, b[:, 1] + 1])
-    ww = np.concatenate([
-        w * (1 - fr[:, 0]) * (1 - fr[:, 1]),
-        w * fr[:, 0] * (1 - fr[:, 1]),
-        w * (1 - fr[:, 0]) * fr[:, 1],
-        w * fr[:, 0] * fr[:, 1],
-    ])
+    ww = np.concatenate(
+        [
+            w * (1 - fr[:, 0]) * (1 - fr[:, 1]),
+            w * fr[:, 0] * (1 - fr[:, 1]),
+            w * (1 - fr[:, 0]) * fr[:, 1],
+            w * fr[:, 0] * fr[:, 1],
+        ]
+    )
     # drop exact zeros (on-lattice offsets) and round-off dust
     return _merge(di, dj, ww, tol=1e-15)
 
 
-def deviation_quadrature(sigma_rad: float, clip_rad: float, n: int = 15,
-                         kind: str = "clipped") -> tuple[np.ndarray, np.ndarray]:
+def deviation_quadrature(
+    sigma_rad: float, clip_rad: float, n: int = 15, kind: str = "clipped"
+) -> tuple[np.ndarray, np.ndarray]:
     """Nodes ``θ`` (rad) and weights summing to one for the deviation law.
 
     ``n`` equal bins on ``[−clip, clip]``, each node at its bin's conditional mean with the bin's
@@ -262,8 +283,15 @@ def deviation_quadrature(sigma_rad: float, clip_rad: float, n: int = 15,
     return nodes, mass / mass.sum()
 
 
-def motion_stencils(distance_m: float, course_rad: float, sigma_rad: float, clip_rad: float, cell_m: float,
-                    n_quad: int = 15, kind: str = "clipped") -> tuple[Stencil, Stencil]:
+def motion_stencils(
+    distance_m: float,
+    course_rad: float,
+    sigma_rad: float,
+    clip_rad: float,
+    cell_m: float,
+    n_quad: int = 15,
+    kind: str = "clipped",
+) -> tuple[Stencil, Stencil]:
     """``(N, D)`` stencils of a straight move of ``distance_m`` along ``course_rad`` (frame angle)."""
     nodes, wq = deviation_quadrature(sigma_rad, clip_rad, n_quad, kind)
     d = distance_m / cell_m
@@ -300,14 +328,29 @@ class TransitionModel:
         self._cache = {}
 
     @classmethod
-    def from_profile(cls, profile: VehicleProfile, cell_m: float | None = None, n_quad: int = 15,
-                     kind: str = "clipped") -> TransitionModel:
-        return cls(profile.actions, profile.decision_step_s, cell_m or profile.planner.cell_m,
-                   profile.disturbance.sigma_rad, profile.disturbance.clip_rad, n_quad, kind)
+    def from_profile(
+        cls, profile: VehicleProfile, cell_m: float | None = None, n_quad: int = 15, kind: str = "clipped"
+    ) -> TransitionModel:
+        return cls(
+            profile.actions,
+            profile.decision_step_s,
+            cell_m or profile.planner.cell_m,
+            profile.disturbance.sigma_rad,
+            profile.disturbance.clip_rad,
+            n_quad,
+            kind,
+        )
 
     def _build(self, a: Action, rotation_rad: float) -> tuple[Stencil, Stencil]:
-        return motion_stencils(a.speed_mps * self.step_s, a.course_offset_rad + rotation_rad, self.sigma_rad,
-                               self.clip_rad, self.cell_m, self.n_quad, self.kind)
+        return motion_stencils(
+            a.speed_mps * self.step_s,
+            a.course_offset_rad + rotation_rad,
+            self.sigma_rad,
+            self.clip_rad,
+            self.cell_m,
+            self.n_quad,
+            self.kind,
+        )
 
     @property
     def reach_cells(self) -> int:
@@ -353,7 +396,9 @@ def kernel_matrix(grid: Grid, stencil: Stencil) -> sp.csr_matrix:
     rows.append(np.array([S]))
     cols.append(np.array([S]))
     vals.append(np.array([1.0]))
-    m = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(S + 1, S + 1))
+    m = sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(S + 1, S + 1)
+    )
     return m.tocsr()  # duplicates (several stencil points outside) are summed
 
 
@@ -375,14 +420,18 @@ def gps_likelihood(grid: Grid, fix_enu: np.ndarray, sigma_m: float) -> tuple[np.
     """
     zu, zv = grid.frame.to_frame(np.asarray(fix_enu, dtype=float))
     h = 0.5 * grid.cell_m
-    return _axis_mass(grid.u_centres, h, float(zu), sigma_m), _axis_mass(grid.v_centres, h, float(zv), sigma_m)
+    return _axis_mass(grid.u_centres, h, float(zu), sigma_m), _axis_mass(
+        grid.v_centres, h, float(zv), sigma_m
+    )
 
 
 # --------------------------------------------------------------------------------------------------
 # rewards
 
 
-def _capsule_interval(x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+def _capsule_interval(
+    x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Interval of ``y`` with the point ``(x, y)`` within ``r`` of the segment ``(0,0)→(du,dv)`` (lo > hi: empty)."""
     inf = np.inf
     lo = np.full(x.shape, inf)
@@ -419,9 +468,17 @@ def _capsule_interval(x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float) -
     return lo, hi
 
 
-def waypoint_crossing_rewards(u_rows: np.ndarray, grid: Grid, displacements: np.ndarray, outcome_action: np.ndarray,
-                              outcome_weight: np.ndarray, n_actions: int, waypoints_uv: np.ndarray,
-                              waypoint_values: np.ndarray, radius_m: float) -> np.ndarray:
+def waypoint_crossing_rewards(
+    u_rows: np.ndarray,
+    grid: Grid,
+    displacements: np.ndarray,
+    outcome_action: np.ndarray,
+    outcome_weight: np.ndarray,
+    n_actions: int,
+    waypoints_uv: np.ndarray,
+    waypoint_values: np.ndarray,
+    radius_m: float,
+) -> np.ndarray:
     """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
 
     An outcome ``k`` (displacement ``displacements[k]`` (m, frame), belonging to action
@@ -461,12 +518,16 @@ def waypoint_crossing_rewards(u_rows: np.ndarray, grid: Grid, displacements: np.
     val = outcome_weight[k[ok]] * waypoint_values[w[ok]]
     base = (a * nr + r[ok]) * (nc + 1)
     n = n_actions * nr * (nc + 1)
-    diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(base + j_hi[ok] + 1, weights=val, minlength=n)
+    diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(
+        base + j_hi[ok] + 1, weights=val, minlength=n
+    )
     out = np.cumsum(diff.reshape(n_actions, nr, nc + 1), axis=-1)
     return out[..., :nc]
 
 
-def step_cost_cells(mission: Mission, points_enu: np.ndarray, safe_step: float, unsafe_step: float) -> np.ndarray:
+def step_cost_cells(
+    mission: Mission, points_enu: np.ndarray, safe_step: float, unsafe_step: float
+) -> np.ndarray:
     """Per-step reward of ending a step at each point: ``safe_step`` in ``H_safe``, else ``unsafe_step``."""
     if safe_step == 0.0 and unsafe_step == 0.0:
         return np.zeros(np.asarray(points_enu).shape[:-1])
