@@ -114,6 +114,14 @@ class StreamResult(StrEnum):
     """Neither worked and there is no stream group for it."""
 
 
+_TIMER_SLACK_S = 1e-6
+
+
+def _due(last_s: float | None, period_s: float, now_s: float) -> bool:
+    """True if a periodic action last done at ``last_s`` is due (tolerant of float clock steps)."""
+    return last_s is None or now_s - last_s >= period_s - _TIMER_SLACK_S
+
+
 class Vehicle:
     """One autopilot seen through a Link. Create, then ``wait_heartbeat()``, then drive ``pump()``."""
 
@@ -240,7 +248,7 @@ class Vehicle:
 
     def _service_timers(self) -> None:
         now = self.clock()
-        if self._last_gcs_heartbeat_s is None or now - self._last_gcs_heartbeat_s >= self.heartbeat_period_s:
+        if _due(self._last_gcs_heartbeat_s, self.heartbeat_period_s, now):
             self.link.send(codec.gcs_heartbeat(self.gcs_type))
             self._last_gcs_heartbeat_s = now
         if self.link_ok and self.last_heartbeat_s is not None and now - self.last_heartbeat_s > self.link_timeout_s:
@@ -253,7 +261,7 @@ class Vehicle:
         if (
             self.can_command
             and self.last_setpoint is not None
-            and (self.last_setpoint_sent_s is None or now - self.last_setpoint_sent_s >= self.setpoint_period_s)
+            and _due(self.last_setpoint_sent_s, self.setpoint_period_s, now)
         ):
             self._transmit_setpoint(self.last_setpoint, now)
 
@@ -300,6 +308,7 @@ class Vehicle:
         new = codec.decode_heartbeat(msg)
         old = self.state
         if old is None:
+            self._last_gcs_heartbeat_s = None  # answer a new vehicle at once (udpin learns its address now)
             self.target_system = new.sysid
             self.target_component = new.compid
             self._event(EventKind.VEHICLE_FOUND,
@@ -566,7 +575,7 @@ class Vehicle:
         now = self.clock()
         if not self.can_command or self.last_setpoint is None:
             return False
-        if self.last_setpoint_sent_s is not None and now - self.last_setpoint_sent_s < self.setpoint_period_s:
+        if not _due(self.last_setpoint_sent_s, self.setpoint_period_s, now):
             return False
         self._transmit_setpoint(self.last_setpoint, now)
         return True
