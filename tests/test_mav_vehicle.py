@@ -296,3 +296,22 @@ def test_heartbeat_and_resend_on_injected_clock():
     link.feed(bytes(vehicle_side.pack(packer)), queue=True)
     v.poll()
     assert v.link_ok and v.can_command
+
+
+def test_standing_still_clock_cannot_hang_a_wait():
+    with connect("udpin:127.0.0.1:0") as link:
+        v = Vehicle(link, clock=lambda: 0.0)
+        t0 = time.monotonic()
+        with pytest.raises(WaitTimeout, match="not advancing"):
+            v.wait_heartbeat(0.1)
+        assert time.monotonic() - t0 < 3.0
+
+
+def test_bad_vehicle_parameters_are_named():
+    link = offline_link()
+    with pytest.raises(VehicleError, match="gcs_type"):
+        Vehicle(link, gcs_type=1)
+    with pytest.raises(VehicleError, match="setpoint_period_s"):
+        Vehicle(link, setpoint_period_s=0)
+    with pytest.raises(codec.CodecError, match="speed_mps"):
+        Setpoint(0.0, math.nan)

@@ -85,6 +85,20 @@ def test_roundtrip_topics_encodings_and_metadata(tmp_path):
     assert summary.statistics.message_count == total
 
 
+def test_foxglove_messages_have_the_documented_fields():
+    """Checked without jsonschema: the shape Foxglove's Map and Log panels read."""
+    fix = location_fix(2_000_000_003, -35.0, 149.0, 584.0, h_sigma_m=2.0, v_sigma_m=4.0)
+    assert set(fix) == set(schemas.LOCATION_FIX["required"])
+    assert fix["position_covariance"] == [4.0, 0, 0, 0, 4.0, 0, 0, 0, 16.0]
+    assert fix["position_covariance_type"] == schemas.COVARIANCE_DIAGONAL_KNOWN
+    assert fix["timestamp"] == {"sec": 2, "nsec": 3}
+    entry = log_entry(5, "Radio Failsafe", level=log_level_from_mav_severity(4), name="autopilot")
+    assert set(schemas.LOG["required"]) <= set(entry) and entry["level"] == schemas.LOG_WARNING
+    assert [log_level_from_mav_severity(s) for s in range(8)] == [5, 5, 4, 4, 3, 2, 2, 1]
+    for schema in schemas.SCHEMAS.values():
+        assert schema["type"] == "object" and set(schema.get("required", [])) <= set(schema.get("properties", {}))
+
+
 def test_location_fix_and_log_validate_against_schemas(tmp_path):
     jsonschema = pytest.importorskip("jsonschema")
     path = tmp_path / "run.mcap"
@@ -127,6 +141,12 @@ def test_writer_rejects_bad_input(tmp_path):
         w.write(topics.ESTIMATE, {"x": object()}, 1)
     with pytest.raises(LogError, match="direction"):
         w.write_mavlink("sideways", b"", 1)
+    w.write_mavlink("in", b"\xfd", 1)
+    with pytest.raises(LogError, match="/mavlink/in: already a 'mavlink2' channel"):
+        w.write(topics.MAVLINK_IN, {"oops": 1}, 2)
+    w.write(topics.FIX, location_fix(1, 0, 0, 0), 1)
+    with pytest.raises(LogError, match="/fix: already a 'json' channel"):
+        w.write_raw(topics.FIX, b"x", 2)
     w.close()
     with pytest.raises(LogError, match="closed"):
         w.write(topics.FIX, {}, 1)

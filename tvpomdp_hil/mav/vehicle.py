@@ -122,6 +122,11 @@ def _due(last_s: float | None, period_s: float, now_s: float) -> bool:
     return last_s is None or now_s - last_s >= period_s - _TIMER_SLACK_S
 
 
+def _wall_guard(timeout_s: float) -> float:
+    """A wall-clock bound for waits, so an injected clock that stands still cannot hang a wait."""
+    return time.monotonic() + max(2.0 * timeout_s, timeout_s + 2.0)
+
+
 class Vehicle:
     """One autopilot seen through a Link. Create, then ``wait_heartbeat()``, then drive ``pump()``."""
 
@@ -355,6 +360,7 @@ class Vehicle:
     # =============================================================== waiting
     def _wait_for(self, predicate: Callable[[], Any], timeout_s: float, what: str) -> Any:
         deadline = self.clock() + timeout_s
+        wall_deadline = _wall_guard(timeout_s)
         while True:
             result = predicate()
             if result:
@@ -362,6 +368,8 @@ class Vehicle:
             remaining = deadline - self.clock()
             if remaining <= 0:
                 raise WaitTimeout(f"{what}: nothing within {timeout_s:g} s")
+            if time.monotonic() > wall_deadline:
+                raise WaitTimeout(f"{what}: nothing within {timeout_s:g} s (and the injected clock is not advancing)")
             self._pump_once(min(remaining, 0.05))
 
     def _require_vehicle(self) -> VehicleState:
@@ -421,6 +429,7 @@ class Vehicle:
         name = codec.command_name(msg.command)
         sent_s = self.clock()
         deadline = sent_s + timeout_s
+        wall_deadline = _wall_guard(timeout_s)
         self.link.send(msg)
         last_send = sent_s
         while True:
@@ -433,7 +442,7 @@ class Vehicle:
                             command=ack.command, result=ack.result, statustext=text)
                 raise CommandRefused(name, ack.result, ack.result_name, text)
             now = self.clock()
-            if now >= deadline:
+            if now >= deadline or time.monotonic() > wall_deadline:
                 raise WaitTimeout(f"COMMAND_ACK for {name}: nothing within {timeout_s:g} s")
             if now - last_send >= self.command_retry_s:
                 msg.confirmation = (msg.confirmation + 1) & 0xFF
@@ -452,7 +461,8 @@ class Vehicle:
     def _statustext_after(self, since_s: float) -> str:
         """STATUSTEXT sent with a refusal: those since the command plus a short grace period."""
         grace_end = self.clock() + self.statustext_grace_s
-        while self.clock() < grace_end:
+        wall_end = _wall_guard(self.statustext_grace_s)
+        while self.clock() < grace_end and time.monotonic() < wall_end:
             self._pump_once(min(0.02, max(0.0, grace_end - self.clock())))
         return "; ".join(st.text for st in self.recent_statustexts(since_s))
 
@@ -537,8 +547,9 @@ class Vehicle:
             self._commanding = True
             self.commanded_mode = None  # not judged until OFFBOARD is confirmed
             end = self.clock() + prestream_s
+            wall_end = _wall_guard(prestream_s)
             self.send_setpoint(initial)
-            while self.clock() < end:
+            while self.clock() < end and time.monotonic() < wall_end:
                 self._pump_once(min(0.05, max(0.0, end - self.clock())))
             try:
                 result = self.set_mode(self.guided_mode_name, timeout_s=timeout_s)

@@ -144,6 +144,7 @@ class LogWriter:
         self._writer.start(profile=PROFILE, library=f"tvpomdp-hil/{__version__}")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
+        self._channel_encodings: dict[str, str] = {}
         self._sequence: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._closed = False
@@ -178,22 +179,33 @@ class LogWriter:
             self._schema_ids[name] = sid
         return sid
 
+    def _check_encoding(self, topic: str, encoding: str) -> None:
+        registered = self._channel_encodings.get(topic)
+        if registered is not None and registered != encoding:
+            raise LogError(f"{topic}: already a {registered!r} channel, cannot also write {encoding!r} to it")
+
     def _json_channel(self, topic: str, schema_name: str | None, schema: Mapping[str, Any] | None) -> int:
         cid = self._channel_ids.get(topic)
-        if cid is None:
+        if cid is None or self._channel_encodings[topic] != MessageEncoding.JSON:
+            self._check_encoding(topic, MessageEncoding.JSON)
             if not isinstance(topic, str) or not topic:
                 raise LogError(f"topic must be a non-empty string, got {topic!r}")
             name = schema_name or schemas.TOPIC_SCHEMA.get(topic) or "tvpomdp.Record"
             cid = self._writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON,
                                                 schema_id=self._schema_id(name, schema))
             self._channel_ids[topic] = cid
+            self._channel_encodings[topic] = MessageEncoding.JSON
         return cid
 
     def _raw_channel(self, topic: str, encoding: str) -> int:
         cid = self._channel_ids.get(topic)
-        if cid is None:
+        if cid is None or self._channel_encodings[topic] != encoding:
+            self._check_encoding(topic, encoding)
+            if not isinstance(topic, str) or not topic:
+                raise LogError(f"topic must be a non-empty string, got {topic!r}")
             cid = self._writer.register_channel(topic=topic, message_encoding=encoding, schema_id=0)
             self._channel_ids[topic] = cid
+            self._channel_encodings[topic] = encoding
         return cid
 
     # ------------------------------------------------------------------ writing
