@@ -1,0 +1,244 @@
+"""MPSE planner: sensible actions, safer under lower T, determinism, and equality with brute-force expectimax."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from tvpomdp_hil.belief import GridBelief
+from tvpomdp_hil.missions import corridor_mission, track_mission
+from tvpomdp_hil.model import TransitionModel, deviation_quadrature
+from tvpomdp_hil.planning import Decision, MPSEPlanner, Planner, T_schedule, make_planner, reference_bearing
+from tvpomdp_hil.profiles import Action, RewardSpec, load_profile
+from tvpomdp_hil.progress import MissionProgress, MissionScorer
+
+RNG = np.random.default_rng(0)
+
+
+def _belief(profile, at, sigma=0.3, bearing=0.0) -> GridBelief:
+    tm = TransitionModel.from_profile(profile)
+    return GridBelief.from_fix(tm, np.asarray(at, float), sigma, profile.planner.extent_m, bearing)
+
+
+def test_interface() -> None:
+    pl = make_planner("mpse")
+    assert isinstance(pl, Planner) and pl.name == "mpse"
+    with pytest.raises(ValueError):
+        make_planner("nope")
+
+
+@pytest.mark.parametrize("bearing", [0.0, 0.9])
+def test_straight_leg_full_T_heads_along_the_leg_at_full_speed(bearing: float) -> None:
+    p = load_profile("usv")
+    m0 = track_mission(40, 10.0, 0.0, 1000.0)
+    rot = np.array([[math.cos(bearing), -math.sin(bearing)], [math.sin(bearing), math.cos(bearing)]])
+    m = dataclasses.replace(m0, waypoints=m0.waypoints @ rot.T)
+    pl = MPSEPlanner()
+    pl.reset(m, p)
+    d = pl.decide(_belief(p, [0.0, 0.0]), 0.0, 1.0, MissionProgress(), RNG)
+    a = p.actions[d.action_index]
+    assert a.course_offset_rad == 0.0 and a.speed_mps == p.speeds.max()
+    assert d.course_rad == pytest.approx(bearing) and d.reference_bearing_rad == pytest.approx(bearing)
+    assert d.q_values is not None and d.q_values.shape == (len(p.actions),)
+    assert d.value == pytest.approx(d.q_values.max())
+
+
+def test_off_track_usv_steers_back() -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 0.0, 1000.0)
+    pl = MPSEPlanner()
+    pl.reset(m, p)
+    d = pl.decide(_belief(p, [0.0, 8.0]), 0.0, 1.0, MissionProgress(), RNG)
+    assert p.actions[d.action_index].course_offset_rad < 0  # the track is to the right
+
+
+def test_closed_loop_usv_reaches_every_waypoint_at_full_T() -> None:
+    p = load_profile("usv")
+    m = track_mission(20, 10.0, 15.0, 300.0)
+    pl = MPSEPlanner()
+    pl.reset(m, p)
+    scorer = MissionScorer(m, p.reward)
+    b = _belief(p, m.start, 1.5, m.leg_bearing(0))
+    pos = np.array(m.start, float)
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        d = pl.decide(b, k * p.decision_step_s, 1.0, scorer.progress, rng)
+        if d.info.get("done"):
+            break
+        new = pos + d.speed_mps * p.decision_step_s * np.array(
+            [math.cos(d.course_rad), math.sin(d.course_rad)]
+        )
+        for f in np.linspace(0.0, 1.0, 50):
+            scorer.observe(*(pos + f * (new - pos)))
+        pos = new
+        b.predict(d.action_index, 1.0, d.reference_bearing_rad)
+        b.update(pos + rng.normal(0, 0.5, 2), 0.5)
+    pr = scorer.progress
+    assert pr.goal_reached and pr.waypoints_reached >= 19, (pr.reached, pr.missed)
+
+
+def _rover_at(v: float, T: float) -> Action:
+    p = load_profile("turtlebot")
+    m = corridor_mission(300.0, 6.0, 0.0, 10.0)
+    pl = MPSEPlanner(extrapolate=False)
+    pl.reset(m, p)
+    d = pl.decide(_belief(p, [50.3, v], 0.2), 0.0, T, MissionProgress(next_index=5), RNG)
+    return p.actions[d.action_index]
+
+
+def test_lower_T_keeps_the_rover_away_from_the_corridor_edge() -> None:
+    # on the centreline the rover goes straight whatever T is
+    assert _rover_at(0.0, 1.0).course_offset_rad == 0.0
+    assert _rover_at(0.0, 0.2).course_offset_rad == 0.0
+    # 2 m left of the centre (edge at 3 m): straight is safe only if it never slips
+    assert _rover_at(2.0, 1.0).course_offset_rad == 0.0
+    assert _rover_at(2.0, 0.3).course_offset_rad < 0.0
+
+
+def test_same_inputs_same_decision() -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 20.0, 400.0)
+    runs = []
+    for _ in range(2):
+        pl = MPSEPlanner()
+        pl.reset(m, p)
+        out = []
+        for k, T in enumerate([0.9, 0.88, 0.86]):
+            b = _belief(p, [k * 20.0, 1.0], 1.0)
+            out.append(pl.decide(b, 10.0 * k, T, MissionProgress(next_index=2 * k), np.random.default_rng(k)))
+        runs.append(out)
+    for d1, d2 in zip(*runs, strict=True):
+        assert d1.action_index == d2.action_index and d1.value == d2.value
+        np.testing.assert_array_equal(d1.q_values, d2.q_values)
+        assert d1.info == d2.info
+
+
+def test_T_schedule_respects_the_rate_bound() -> None:
+    s = T_schedule(0.5, 0.1, 6, 0.02)
+    np.testing.assert_allclose(np.diff(s), 0.02)
+    s = T_schedule(0.99, 0.02, 5, 0.02)
+    assert s.max() <= 1.0 and s[0] == 0.99
+    np.testing.assert_array_equal(T_schedule(0.4, 0.0, 3, 0.02), [0.4, 0.4, 0.4])
+
+
+def test_extrapolation_uses_the_trend_of_T_hat() -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 0.0, 1000.0)
+    pl = MPSEPlanner()
+    pl.reset(m, p)
+    b = _belief(p, [0.0, 0.0])
+    pl.decide(b, 0.0, 0.9, MissionProgress(), RNG)
+    d = pl.decide(b, 10.0, 0.89, MissionProgress(), RNG)
+    np.testing.assert_allclose(d.info["T_seq"], [0.89, 0.88, 0.87, 0.86])
+
+
+def test_done_mission_stops() -> None:
+    p = load_profile("usv")
+    m = track_mission(3, 10.0, 0.0, 1000.0)
+    pl = MPSEPlanner()
+    pl.reset(m, p)
+    d = pl.decide(_belief(p, [40.0, 0.0]), 0.0, 1.0, MissionProgress(next_index=4, goal_reached=True), RNG)
+    assert isinstance(d, Decision) and d.speed_mps == 0.0 and d.info["done"]
+
+
+# ------------------------------------------------------------------------------------------------
+# brute force
+
+
+def _tiny_problem():
+    base = load_profile("turtlebot")
+    acts = tuple(Action(i, 0.22, math.radians(d), f"steer={d:+g}") for i, d in enumerate([-30.0, 0.0, 30.0]))
+    p = dataclasses.replace(
+        base,
+        actions=acts,
+        decision_step_s=10.0,
+        reward=RewardSpec(waypoint=3.0, goal=5.0, radius_m=0.8, safe_step=-1.0, unsafe_step=-10.0),
+        planner=dataclasses.replace(base.planner, cell_m=1.0, extent_m=8.0, horizon_steps=3, discount=0.9),
+    )
+    m = corridor_mission(12.0, 4.0, 0.0, 1.5)
+    return p, m
+
+
+def _seg_dist(q, a, b) -> float:
+    ab = b - a
+    L2 = float(ab @ ab)
+    t = 0.0 if L2 == 0 else min(1.0, max(0.0, float((q - a) @ ab) / L2))
+    return float(np.linalg.norm(q - (a + t * ab)))
+
+
+@pytest.mark.parametrize("start", [(2.0, 0.5), (3.0, 1.5), (4.0, -1.5), (10.0, 0.5), (6.0, 2.5)])
+@pytest.mark.parametrize("T_hat", [1.0, 0.6])
+def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
+    p, m = _tiny_problem()
+    pl = MPSEPlanner(deep_speeds=9, n_quad=5, n_reward_quad=3, extrapolate=False)
+    pl.reset(m, p)
+    tm = pl.tm
+    progress = MissionProgress(next_index=1)
+    beta = reference_bearing(m, progress)
+    b0 = GridBelief.from_fix(tm, np.asarray(start, float), 0.05, 8.0, beta)
+    lay = pl._layout_for(b0, progress, beta)
+    g = lay.grid
+    fi = g.fractional_index(g.frame.to_frame(np.asarray(start, float)))
+    i0, j0 = int(round(fi[0])), int(round(fi[1]))
+    onehot = np.zeros(g.shape)
+    onehot[i0, j0] = 1.0
+    d = pl.decide(GridBelief(tm, g, onehot), 0.0, T_hat, progress, RNG)
+    assert pl._layout is lay  # same placement
+
+    na, nc, M = pl.n_along, pl.n_cross, pl.margin
+    ph, pw = na + 2 * M, nc + 2 * M
+    gamma, H = pl.gamma, pl.horizon
+    th, wq = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)
+    L = 0.22 * 10.0
+    wps, vals, r = lay.wps_uv, lay.wp_values, p.reward.radius_m
+
+    def centre(i, j):  # padded index -> frame coordinates
+        return np.array([g.u0 + (i - M + 0.5) * g.cell_m, g.v0 + (j - M + 0.5) * g.cell_m])
+
+    def crossing(i, j, course):
+        s = centre(i, j)
+        e = s + L * np.array([math.cos(course), math.sin(course)])
+        tot = 0.0
+        for w in range(len(wps)):
+            if s[0] < wps[w, 0] <= e[0] and _seg_dist(wps[w], s, e) <= r:
+                tot += vals[w]
+        return tot
+
+    memo: dict = {}
+
+    def V(i, j, depth):
+        flat = i * pw + j
+        interior = M <= i < M + na and M <= j < M + nc
+        if lay.done[flat]:
+            return 0.0
+        if depth == H or not interior:
+            return float(lay.terminal[flat])
+        key = (i, j, depth)
+        if key not in memo:
+            memo[key] = max(Q(i, j, a, depth) for a in range(len(p.actions)))
+        return memo[key]
+
+    def Q(i, j, a, depth):
+        if lay.done[i * pw + j]:
+            return 0.0
+        T = T_hat
+        off = p.actions[a].course_offset_rad
+        total = 0.0
+        for st, weight, rew in (
+            (tm.nominal[a], T, crossing(i, j, off)),
+            (tm.deviation[a], 1 - T, sum(w * crossing(i, j, off + t) for t, w in zip(th, wq, strict=True))),
+        ):
+            future = 0.0
+            for di, dj, w in zip(st.di, st.dj, st.w, strict=True):
+                ti, tj = i + di, j + dj
+                future += w * (lay.step_reward[ti * pw + tj] + gamma * V(ti, tj, depth + 1))
+            total += weight * (rew + future)
+        return total
+
+    want = np.array([Q(i0 + M, j0 + M, a, 0) for a in range(3)])
+    assert ph * pw == lay.terminal.size
+    np.testing.assert_allclose(d.q_values, want, rtol=1e-10, atol=1e-9)
+    assert d.action_index == int(np.argmax(want))

@@ -1,0 +1,80 @@
+"""Planners: one interface (:class:`Planner`), and the MPSE planner (:class:`MPSEPlanner`).
+
+The controller calls, once per mission, ``planner.reset(mission, profile)`` and, once per decision
+step, ``planner.decide(belief, t_s, T_hat, progress, rng) -> Decision`` with the current belief
+(:class:`~tvpomdp_hil.belief.GridBelief`), the MPSE estimate ``T̂_t`` and the mission progress
+(:class:`~tvpomdp_hil.progress.MissionProgress`, advanced by
+:class:`~tvpomdp_hil.progress.MissionScorer`). The decision's ``course_rad``/``speed_mps`` are the
+setpoint; ``reference_bearing_rad`` is what to pass back to ``belief.predict`` with its action.
+
+How the MPSE planner models the mission
+---------------------------------------
+*Frame and grid.* Each decision plans on a square grid (side ``[planner].extent_m``, cells of
+``cell_m``) in the frame of the current leg: ``u`` along the bearing of the leg to
+``progress.next_index``, ``v`` to its left, the vehicle's belief mean ``along_fraction`` of the way
+up the window. The actions' course offsets are relative to that bearing, so in this frame every
+action is the same fixed move for every leg: the kernels ``N_a``, ``D_a`` are built once per
+mission, as sparse operators from the translation-invariant stencils of :mod:`tvpomdp_hil.model`
+on the window padded by the largest move. Over the horizon the frame is held (the actions stay
+relative to today's leg; a bending track is followed with course offsets, which span ±90°).
+
+*Progress and "in order".* Only waypoints from ``next_index`` on exist for the planner (those
+behind were reached or missed, as :class:`~tvpomdp_hil.progress.MissionScorer` decides: a passed
+waypoint is missed and the next one becomes the target). A waypoint pays ``reward.waypoint``
+(the goal ``reward.goal``) on the step whose straight segment *crosses its station* — its ``u`` —
+forward and passes within ``radius_m`` of it (:func:`~tvpomdp_hil.model.waypoint_crossing_rewards`,
+nominal segment and a quadrature of the deviated ones). Course offsets within ±90° make ``u``
+non-decreasing, so a waypoint is paid at most once on any path: the state needs no memory of
+progress inside the horizon, and loitering near a waypoint earns nothing. A missed waypoint does not
+block the next (the scorer's rule). Cells past the goal's station are absorbing with value 0.
+
+*Step rewards.* ``reward.safe_step`` / ``reward.unsafe_step`` for the cell a step ends in (inside
+or outside ``H_safe``; both 0 for the USV).
+
+*Terminal value* at the horizon, and for cells of the padding (mass leaving the window): a
+heuristic value-to-go from the path geometry — with ``n`` the remaining path length in steps at full
+speed and ``G(n) = (1−γⁿ)/(1−γ)``: ``(safe_step + waypoint·L/spacing)·G(n) + goal·γⁿ
++ (unsafe_step − safe_step)·G(outside/L_lat) − (waypoint/spacing)·cross_track``, where ``L`` is
+the longest step, ``L_lat`` its largest sideways component and ``outside`` the distance beyond
+``H_safe``. Padding cells are not backed up (absorbing), so a move that leaves the window is valued
+by the heuristic.
+
+*Time-varying model.* Step ``k`` of the horizon uses ``T_k = clip(T̂ + k·ṡ, 0, 1)``, with ``ṡ``
+the change of ``T̂`` since the previous decision per decision step, clipped to ``±Δmax`` (``Δmax``
+from the profile) — the rate-bounded extrapolation; ``extrapolate=False`` holds ``T̂``. ``T`` enters
+every backup as the scalar mixing weight only: ``Q_k = T_k (R^N + N W) + (1−T_k)(R^D + D W)``.
+
+*Belief space.* QMDP over the time-varying model: ``V_k`` (k ≥ 1) are state values by backward
+induction over the horizon; the root takes ``argmax_a Σ_s b(s) Q_0(s, a)`` over the belief's
+support (cells holding ``support_mass`` of it, at most ``max_support``). QMDP assumes the state
+is known after one step — reasonable here, where a step's fixes pin the position to a cell.
+
+*Cost.* The root uses every action (152 for the USV); backups below it use every course at
+``deep_speeds`` speed levels (39 actions for the USV), which is what keeps a USV decision within
+its latency budget. Layouts are cached: a second decision on the same grid placement and
+progress (e.g. re-planning when ``T̂`` moves) reuses rewards and geometry and only redoes the
+backups. Deterministic: same inputs and history → same decision.
+"""
+
+from __future__ import annotations
+
+from ..progress import MissionProgress
+from .base import Decision, Planner, reference_bearing
+from .mpse import MPSEPlanner, T_schedule
+
+__all__ = [
+    "Decision",
+    "MPSEPlanner",
+    "MissionProgress",
+    "Planner",
+    "T_schedule",
+    "make_planner",
+    "reference_bearing",
+]
+
+
+def make_planner(name: str, **options: object) -> Planner:
+    """A planner by name (``"mpse"``); options go to its constructor."""
+    if name == "mpse":
+        return MPSEPlanner(**options)  # type: ignore[arg-type]
+    raise ValueError(f"unknown planner {name!r} (known: mpse)")

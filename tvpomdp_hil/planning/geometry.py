@@ -1,0 +1,117 @@
+"""Mission geometry the planner evaluates on each decision's grid: cross-track, remaining path, corridor."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..missions import Mission
+
+__all__ = ["PathGeometry", "PathMetrics", "bilinear_upsample_matrix"]
+
+
+@dataclass(frozen=True)
+class PathMetrics:
+    """Per point: distance to the remaining path (m), path length left to the goal (m), and distance
+    outside ``H_safe`` (m, 0 inside; all zero for missions without a corridor)."""
+
+    cross_track_m: np.ndarray
+    remaining_m: np.ndarray
+    outside_m: np.ndarray
+    corridor_m: np.ndarray | None = None  # distance to the corridor centreline (None: no corridor)
+
+
+def _segment_distance(
+    points: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For points ``(P, 2)`` and segments ``(M, 2)``: min distance, the nearest segment, its parameter t."""
+    ab = b - a
+    l2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    ap = points[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("pmk,mk->pm", ap, ab) / l2, 0.0, 1.0)
+    d = ap - t[..., None] * ab[None]
+    dist2 = np.einsum("pmk,pmk->pm", d, d)
+    m = np.argmin(dist2, axis=1)
+    rows = np.arange(points.shape[0])
+    return np.sqrt(dist2[rows, m]), m, t[rows, m]
+
+
+def _near(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    """Indices of segments that come within ``radius`` of ``centre``."""
+    ab = b - a
+    l2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    t = np.clip(np.sum((centre - a) * ab, axis=1) / l2, 0.0, 1.0)
+    dist = np.linalg.norm(centre - (a + t[:, None] * ab), axis=1)
+    return np.flatnonzero(dist <= radius)
+
+
+def bilinear_upsample_matrix(n_fine: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Coarse sample indices (every ``stride``-th, plus the last) and the ``(n_fine, n_coarse)`` linear
+    interpolation matrix from them back to all ``n_fine`` indices."""
+    idx = np.unique(np.concatenate([np.arange(0, n_fine, stride), [n_fine - 1]]))
+    M = np.zeros((n_fine, idx.size))
+    k = (
+        np.clip(np.searchsorted(idx, np.arange(n_fine), side="right") - 1, 0, idx.size - 2)
+        if idx.size > 1
+        else None
+    )
+    if k is None:
+        M[:, 0] = 1.0
+        return idx, M
+    x = np.arange(n_fine)
+    f = (x - idx[k]) / (idx[k + 1] - idx[k])
+    M[x, k] = 1.0 - f
+    M[x, k + 1] += f
+    return idx, M
+
+
+class PathGeometry:
+    """The mission's waypoint polyline (start → waypoints → goal) and corridor, for fast local queries."""
+
+    def __init__(self, mission: Mission) -> None:
+        pts = np.vstack([np.asarray(mission.start, float)[None, :], np.asarray(mission.waypoints, float)])
+        self._a = pts[:-1]
+        self._b = pts[1:]
+        seg = np.linalg.norm(self._b - self._a, axis=1)
+        self._len = seg
+        self._cum = np.concatenate([[0.0], np.cumsum(seg)])  # path length at the start of each segment
+        self.total_m = float(self._cum[-1])
+        wp_seg = seg[1:] if seg.size > 1 else seg
+        self.mean_spacing_m = float(np.mean(wp_seg)) if wp_seg.size else 1.0
+        c = mission.corridor_centerline
+        self._ca = None if c is None else np.asarray(c[:-1], float)
+        self._cb = None if c is None else np.asarray(c[1:], float)
+        self.half_width_m = float(mission.corridor_half_width_m)
+
+    def station_m(self, index: int) -> float:
+        """Path length from the start to waypoint ``index``."""
+        return float(self._cum[index + 1])
+
+    def metrics(
+        self,
+        points_enu: np.ndarray,
+        next_index: int,
+        centre: np.ndarray,
+        radius: float,
+        corridor: bool = True,
+    ) -> PathMetrics:
+        """Metrics for points near ``centre`` (within ``radius``), using the path from the leg to ``next_index`` on.
+
+        ``corridor=False`` skips the corridor distance (``outside_m`` is then zero)."""
+        p = np.asarray(points_enu, float).reshape(-1, 2)
+        first = min(max(next_index, 0), self._a.shape[0] - 1)
+        a, b = self._a[first:], self._b[first:]
+        sel = _near(a, b, centre, radius)
+        if sel.size == 0:
+            sel = np.arange(min(a.shape[0], 4))
+        dist, m, t = _segment_distance(p, a[sel], b[sel])
+        k = first + sel[m]
+        remaining = self.total_m - (self._cum[k] + t * self._len[k])
+        if self._ca is None or not corridor:
+            return PathMetrics(dist, np.maximum(remaining, 0.0), np.zeros_like(dist))
+        cs = _near(self._ca, self._cb, centre, radius)
+        if cs.size == 0:
+            cs = np.arange(self._ca.shape[0])
+        cd, _, _ = _segment_distance(p, self._ca[cs], self._cb[cs])
+        return PathMetrics(dist, np.maximum(remaining, 0.0), np.maximum(cd - self.half_width_m, 0.0), cd)

@@ -1,0 +1,424 @@
+"""The MPSE planner: time-varying finite-horizon value iteration on the estimated model, QMDP at the root.
+
+See :mod:`tvpomdp_hil.planning` for the design (frame, progress, rewards, horizon, approximations).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..belief import GridBelief
+from ..missions import Mission
+from ..model import Grid, LegFrame, Stencil, TransitionModel, deviation_quadrature, waypoint_crossing_rewards
+from ..profiles import VehicleProfile
+from ..progress import MissionProgress
+from .base import Decision, reference_bearing
+from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
+
+__all__ = ["MPSEPlanner", "T_schedule"]
+
+
+def T_schedule(T_hat: float, slope: float, horizon: int, delta_max: float) -> np.ndarray:
+    """``T`` assumed for steps ``0..horizon-1``: ``T̂ + k·slope``, ``|slope| ≤ Δmax``, clipped to [0, 1]."""
+    s = float(np.clip(slope, -delta_max, delta_max))
+    return np.clip(T_hat + s * np.arange(horizon), 0.0, 1.0)
+
+
+def _deep_action_set(profile: VehicleProfile, n_speeds: int) -> np.ndarray:
+    """Action indices used below the root: every course at ``n_speeds`` speed levels (max, spread down to
+    the slowest), one action for each distinct zero-speed move."""
+    speeds = np.unique(profile.speeds)
+    moving = speeds[speeds > 0]
+    if moving.size == 0 or n_speeds >= speeds.size:
+        keep_speeds = speeds
+    else:
+        picks = np.linspace(moving.size - 1, 0, max(1, min(n_speeds, moving.size))).round().astype(int)
+        keep_speeds = moving[np.unique(picks)]
+        if speeds[0] == 0.0 and n_speeds > keep_speeds.size:
+            keep_speeds = np.concatenate([[0.0], keep_speeds])
+    out: list[int] = []
+    zero_taken = False
+    for a in profile.actions:
+        if a.speed_mps not in keep_speeds:
+            continue
+        if a.speed_mps == 0.0:
+            if zero_taken:
+                continue
+            zero_taken = True
+        out.append(a.index)
+    return np.array(out, dtype=np.int64)
+
+
+def _stencil_operator(stencils: list[Stencil], grid: Grid, margin: int) -> sp.csr_matrix:
+    """Rows ``(a, s)`` for interior cells ``s``; columns index the grid padded by ``margin`` cells."""
+    na, nc = grid.shape
+    pw = nc + 2 * margin
+    ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
+    base = ((ii + margin) * pw + (jj + margin)).ravel()
+    S = base.size
+    indptr = [np.zeros(1, np.int64)]
+    cols, vals = [], []
+    total = 0
+    for st in stencils:
+        off = st.di * pw + st.dj
+        order = np.argsort(off, kind="stable")
+        c = base[:, None] + off[order][None, :]
+        v = np.broadcast_to(st.w[order][None, :], c.shape)
+        cols.append(c.ravel())
+        vals.append(v.ravel())
+        indptr.append(total + np.arange(1, S + 1) * off.size)
+        total += S * off.size
+    shape = (len(stencils) * S, (na + 2 * margin) * pw)
+    m = sp.csr_matrix((np.concatenate(vals), np.concatenate(cols), np.concatenate(indptr)), shape=shape)
+    m.has_sorted_indices = True
+    return m
+
+
+def _padded_stencil_arrays(stencils: list[Stencil], pw: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat offsets and weights ``(A, P)`` (zero-weight padding) for gathers from a padded grid."""
+    P = max(s.w.size for s in stencils)
+    off = np.zeros((len(stencils), P), np.int64)
+    w = np.zeros((len(stencils), P))
+    for k, s in enumerate(stencils):
+        off[k, : s.w.size] = s.di * pw + s.dj
+        w[k, : s.w.size] = s.w
+    return off, w
+
+
+@dataclass
+class _Layout:
+    """Everything of one decision that depends on the grid's placement and progress but not on ``T``."""
+
+    key: tuple
+    grid: Grid
+    terminal: np.ndarray  # (P,) heuristic value on the padded grid
+    step_reward: np.ndarray  # (P,) reward of ending a step in each padded cell
+    done: np.ndarray  # (P,) bool: past the goal, absorbing with value 0
+    deep_rn: np.ndarray  # (A', S) waypoint reward, nominal outcome
+    deep_rd: np.ndarray  # (A', S) waypoint reward, expected over the deviation
+    wps_uv: np.ndarray
+    wp_values: np.ndarray
+
+
+class MPSEPlanner:
+    """The paper's planning strategy on the MPSE estimate ``T̂_t`` (see :mod:`tvpomdp_hil.planning`).
+
+    Parameters (all optional; ``None`` takes the profile's ``[planner]`` value):
+    ``horizon_steps``, ``discount``, ``delta_max`` (bound on ``|T_{k+1} − T_k|`` used to extrapolate
+    ``T̂`` over the horizon), ``extrapolate`` (``False``: hold ``T̂``), ``extent_m`` (side of the
+    planning window, m), ``along_fraction`` (where the vehicle sits along the window, 0 = back
+    edge), ``deep_speeds`` (speed levels kept below the root; every course is kept),
+    ``n_quad`` / ``n_reward_quad`` (deviation quadrature of the kernels / of the waypoint rewards),
+    ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum).
+    """
+
+    name = "mpse"
+
+    def __init__(
+        self,
+        *,
+        horizon_steps: int | None = None,
+        discount: float | None = None,
+        delta_max: float | None = None,
+        extrapolate: bool = True,
+        extent_m: float | None = None,
+        along_m: float | None = None,
+        along_fraction: float = 0.15,
+        deep_speeds: int = 2,
+        n_quad: int = 9,
+        n_reward_quad: int = 5,
+        support_mass: float = 0.9999,
+        max_support: int = 64,
+    ) -> None:
+        self._opts = dict(
+            horizon_steps=horizon_steps,
+            discount=discount,
+            delta_max=delta_max,
+            extent_m=extent_m,
+            along_m=along_m,
+        )
+        self.extrapolate = extrapolate
+        self.along_fraction = along_fraction
+        self.deep_speeds = deep_speeds
+        self.n_quad = n_quad
+        self.n_reward_quad = n_reward_quad
+        self.support_mass = support_mass
+        self.max_support = max_support
+        self._ready = False
+
+    # ------------------------------------------------------------------------------------ setup
+
+    def reset(self, mission: Mission, profile: VehicleProfile) -> None:
+        """Build the fixed parts for a mission: kernels as operators, action subsets, path geometry."""
+        o = self._opts
+        pl = profile.planner
+        self.mission = mission
+        self.profile = profile
+        self.horizon = int(o["horizon_steps"] or pl.horizon_steps)
+        self.gamma = float(pl.discount if o["discount"] is None else o["discount"])
+        self.delta_max = float(pl.delta_max if o["delta_max"] is None else o["delta_max"])
+        extent = float(o["extent_m"] or pl.extent_m)
+        self.cell = pl.cell_m
+        step_len = float(profile.speeds.max() * profile.decision_step_s)
+        # long enough ahead that all but the last step of the horizon stay on the grid
+        along = o["along_m"] or max(
+            extent, (self.horizon - 1) * step_len / (1.0 - self.along_fraction) + 2 * self.cell
+        )
+        self.n_along = max(4, int(math.ceil(float(along) / self.cell)))
+        self.n_cross = max(4, int(round(extent / self.cell)))
+        self.tm = TransitionModel.from_profile(profile, self.cell, n_quad=self.n_quad)
+        self.margin = self.tm.reach_cells + 1
+        self.geometry = PathGeometry(mission)
+        self.deep = _deep_action_set(profile, self.deep_speeds)
+        na, nc, m = self.n_along, self.n_cross, self.margin
+        self.pw = nc + 2 * m
+        self.ph = na + 2 * m
+        proto = Grid(LegFrame(np.zeros(2), 0.0), 0.0, 0.0, self.cell, na, nc)
+        self._N = _stencil_operator([self.tm.nominal[a] for a in self.deep], proto, m)
+        self._D = _stencil_operator([self.tm.deviation[a] for a in self.deep], proto, m)
+        A = len(profile.actions)
+        self._root_n_off, self._root_n_w = _padded_stencil_arrays(list(self.tm.nominal), self.pw)
+        self._root_d_off, self._root_d_w = _padded_stencil_arrays(list(self.tm.deviation), self.pw)
+        ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
+        self._interior = ((ii + m) * self.pw + (jj + m)).ravel()
+        # reward outcomes: nominal displacement, and the deviation quadrature, per action
+        th, wq = deviation_quadrature(
+            profile.disturbance.sigma_rad, profile.disturbance.clip_rad, self.n_reward_quad
+        )
+        L = profile.speeds * profile.decision_step_s
+        c = profile.course_offsets
+        self._disp_nom = np.stack([L * np.cos(c), L * np.sin(c)], -1)  # (A, 2)
+        ang = c[:, None] + th[None, :]
+        self._disp_dev = np.stack([L[:, None] * np.cos(ang), L[:, None] * np.sin(ang)], -1).reshape(-1, 2)
+        self._dev_action = np.repeat(np.arange(A), th.size)
+        self._dev_weight = np.tile(wq, A)
+        self._step_len = float(L.max())
+        max_off = float(np.max(np.abs(c))) if c.size else 0.0
+        self._lateral_len = max(self._step_len * math.sin(max(max_off, 1e-3)), 1e-6)
+        self._stop = self._stop_action(profile)
+        # the terminal heuristic is smooth: evaluate it on every other cell and interpolate
+        self._coarse_i, self._coarse_Mi = bilinear_upsample_matrix(self.ph, 2)
+        self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
+        self._last_T: tuple[float, float] | None = None
+        self._layout: _Layout | None = None
+        self._ready = True
+
+    @staticmethod
+    def _stop_action(profile: VehicleProfile) -> int:
+        slow = min(profile.actions, key=lambda a: (a.speed_mps, abs(a.course_offset_rad)))
+        return slow.index
+
+    # ------------------------------------------------------------------------------------ decide
+
+    def decide(
+        self,
+        belief: GridBelief,
+        t_s: float,
+        T_hat: float,
+        progress: MissionProgress,
+        rng: np.random.Generator,
+    ) -> Decision:
+        """The action for this decision step (deterministic; ``rng`` is not used)."""
+        del rng
+        if not self._ready:
+            raise RuntimeError("call reset(mission, profile) before decide()")
+        if not math.isfinite(T_hat) or not 0.0 <= T_hat <= 1.0:
+            raise ValueError(f"T_hat must be in [0, 1], got {T_hat}")
+        T_seq = self._T_sequence(float(t_s), float(T_hat))
+        beta = reference_bearing(self.mission, progress)
+        if progress.done or progress.next_index >= len(self.mission.waypoints):
+            a = self.profile.actions[self._stop]
+            return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
+        lay = self._layout_for(belief, progress, beta)
+        grid = lay.grid
+        b = belief.resampled(grid).ravel()
+        cells, weights = self._support(b)
+        q = self._root_q(lay, cells, weights, T_seq)
+        best = int(np.argmax(q))
+        act = self.profile.actions[best]
+        info = {
+            "T_seq": [float(x) for x in T_seq],
+            "support_cells": int(cells.size),
+            "waypoints_ahead": int(lay.wps_uv.shape[0]),
+            "frame_bearing_rad": beta,
+            "horizon": self.horizon,
+        }
+        return Decision(best, float(q[best]), q, beta + act.course_offset_rad, act.speed_mps, beta, info)
+
+    def _T_sequence(self, t_s: float, T_hat: float) -> np.ndarray:
+        slope = 0.0
+        if self.extrapolate and self._last_T is not None:
+            t0, T0 = self._last_T
+            steps = (t_s - t0) / self.profile.decision_step_s
+            if steps > 0.5:
+                slope = (T_hat - T0) / steps
+        self._last_T = (t_s, T_hat)
+        return T_schedule(T_hat, slope, self.horizon, self.delta_max)
+
+    def _support(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        order = np.argsort(-b, kind="stable")
+        cum = np.cumsum(b[order])
+        k = int(np.searchsorted(cum, self.support_mass * cum[-1])) + 1
+        k = max(1, min(k, self.max_support))
+        cells = order[:k]
+        w = b[cells]
+        return cells, w / w.sum()
+
+    # ------------------------------------------------------------------------------------ layout
+
+    def _layout_for(self, belief: GridBelief, progress: MissionProgress, beta: float) -> _Layout:
+        k = progress.next_index
+        origin = self.mission.start if k == 0 else self.mission.waypoints[k - 1]
+        frame = LegFrame(np.asarray(origin, float), beta)
+        grid = Grid.around(
+            frame, frame.to_frame(belief.mean_enu), self.cell, self.n_along, self.n_cross, self.along_fraction
+        )
+        key = (k, beta, grid.u0, grid.v0)
+        if self._layout is not None and self._layout.key == key:
+            return self._layout
+        self._layout = self._build_layout(key, grid, progress)
+        return self._layout
+
+    def _build_layout(self, key: tuple, grid: Grid, progress: MissionProgress) -> _Layout:
+        na, nc, m, c = self.n_along, self.n_cross, self.margin, self.cell
+        padded = Grid(grid.frame, grid.u0 - m * c, grid.v0 - m * c, c, na + 2 * m, nc + 2 * m)
+        centres = padded.centres_enu()
+        pts = centres.reshape(-1, 2)
+        centre = grid.frame.to_enu(np.array([grid.u0 + 0.5 * na * c, grid.v0 + 0.5 * nc * c]))
+        radius = 0.5 * math.hypot(na + 2 * m, nc + 2 * m) * c + self._step_len
+        ci, cj = self._coarse_i, self._coarse_j
+        coarse = self.geometry.metrics(
+            centres[np.ix_(ci, cj)].reshape(-1, 2), progress.next_index, centre, radius
+        )
+
+        def up(x: np.ndarray) -> np.ndarray:
+            return (self._coarse_Mi @ x.reshape(ci.size, cj.size) @ self._coarse_Mj.T).ravel()
+
+        # distances are smooth away from the polylines themselves, so linear interpolation from every
+        # other cell is accurate where it matters (the corridor's edges, far from its centreline)
+        if coarse.corridor_m is not None:
+            outside = np.maximum(up(coarse.corridor_m) - self.geometry.half_width_m, 0.0)
+        else:
+            outside = np.zeros(pts.shape[0])
+        met = PathMetrics(up(coarse.cross_track_m), up(coarse.remaining_m), outside)
+        rw = self.profile.reward
+        g = self.gamma
+
+        def G(steps: np.ndarray) -> np.ndarray:
+            return steps if g >= 1.0 else (1.0 - g**steps) / (1.0 - g)
+
+        n_rem = met.remaining_m / self._step_len
+        waypoint_rate = rw.waypoint * self._step_len / self.geometry.mean_spacing_m
+        kappa = rw.waypoint / self.geometry.mean_spacing_m
+        terminal = (
+            (rw.safe_step + waypoint_rate) * G(n_rem)
+            + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
+            + rw.goal * g**n_rem
+            - kappa * met.cross_track_m
+        )
+        step_reward = np.where(met.outside_m > 0.0, rw.unsafe_step, rw.safe_step).astype(float)
+        # waypoints ahead within reach of the window, in the frame
+        wps = np.asarray(self.mission.waypoints, float)
+        last = len(wps) - 1
+        idx = np.arange(progress.next_index, len(wps))
+        uv = grid.frame.to_frame(wps[idx])
+        u_hi = grid.u0 + na * c + self._step_len + rw.radius_m
+        u_lo = grid.u0 - rw.radius_m
+        keep = (uv[:, 0] <= u_hi) & (uv[:, 0] >= u_lo)
+        # stop at the first waypoint beyond the window (the path may come back later; not this horizon)
+        if not np.all(keep):
+            first_out = int(np.argmin(keep)) if not keep[0] else int(np.argmax(~keep))
+            keep[first_out:] = False
+        idx, uv = idx[keep], uv[keep]
+        values = np.where(idx == last, rw.goal, rw.waypoint).astype(float)
+        done = np.zeros(pts.shape[0], bool)
+        if idx.size and idx[-1] == last:
+            done = padded.centres_uv().reshape(-1, 2)[:, 0] >= uv[-1, 0] + 0.5 * c
+        terminal = np.where(done, 0.0, terminal)
+        step_reward = np.where(done, 0.0, step_reward)
+        rows = np.arange(na)
+        d = self.deep
+        A = len(self.profile.actions)
+        rn_all = waypoint_crossing_rewards(
+            rows, grid, self._disp_nom[d], np.arange(d.size), np.ones(d.size), d.size, uv, values, rw.radius_m
+        )
+        dev_sel = np.isin(self._dev_action, d)
+        remap = np.full(A, -1)
+        remap[d] = np.arange(d.size)
+        rd_all = waypoint_crossing_rewards(
+            rows,
+            grid,
+            self._disp_dev[dev_sel],
+            remap[self._dev_action[dev_sel]],
+            self._dev_weight[dev_sel],
+            d.size,
+            uv,
+            values,
+            rw.radius_m,
+        )
+        return _Layout(
+            key,
+            grid,
+            terminal,
+            step_reward,
+            done,
+            rn_all.reshape(d.size, -1),
+            rd_all.reshape(d.size, -1),
+            uv,
+            values,
+        )
+
+    # ------------------------------------------------------------------------------------ backups
+
+    def _values_after_root(self, lay: _Layout, T_seq: np.ndarray) -> np.ndarray:
+        """``W_1 = r + γ V_1`` on the padded grid, by backward induction from the terminal heuristic."""
+        g = self.gamma
+        V = lay.terminal
+        inner_done = lay.done[self._interior]
+        for d in range(self.horizon - 1, 0, -1):
+            W = lay.step_reward + g * V
+            T = float(T_seq[d])
+            A = self.deep.size
+            q = T * (lay.deep_rn + (self._N @ W).reshape(A, -1)) + (1.0 - T) * (
+                lay.deep_rd + (self._D @ W).reshape(A, -1)
+            )
+            v_in = q.max(axis=0)
+            V = lay.terminal.copy()
+            V[self._interior] = np.where(inner_done, 0.0, v_in)
+        return lay.step_reward + g * V
+
+    def _root_q(self, lay: _Layout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray) -> np.ndarray:
+        """QMDP at the root over all actions: ``Σ_s b(s) [R(s,a) + Σ_s' T̂(s'|s,a) (r(s') + γ V_1(s'))]``."""
+        W1 = self._values_after_root(lay, T_seq)
+        grid = lay.grid
+        rows = cells // self.n_cross
+        cols = cells % self.n_cross
+        urows, rinv = np.unique(rows, return_inverse=True)
+        A = len(self.profile.actions)
+        rw = self.profile.reward
+        rn = waypoint_crossing_rewards(
+            urows, grid, self._disp_nom, np.arange(A), np.ones(A), A, lay.wps_uv, lay.wp_values, rw.radius_m
+        )[:, rinv, cols]  # (A, K)
+        rd = waypoint_crossing_rewards(
+            urows,
+            grid,
+            self._disp_dev,
+            self._dev_action,
+            self._dev_weight,
+            A,
+            lay.wps_uv,
+            lay.wp_values,
+            rw.radius_m,
+        )[:, rinv, cols]
+        p = self._interior[cells]  # (K,) flat padded index
+        wn = (W1[p[None, :, None] + self._root_n_off[:, None, :]] * self._root_n_w[:, None, :]).sum(-1)
+        wd = (W1[p[None, :, None] + self._root_d_off[:, None, :]] * self._root_d_w[:, None, :]).sum(-1)
+        T0 = float(T_seq[0])
+        q = T0 * (rn + wn) + (1.0 - T0) * (rd + wd)  # (A, K)
+        done = lay.done[p]
+        q = np.where(done[None, :], 0.0, q)
+        return q @ weights
