@@ -173,3 +173,29 @@ def test_vehicle_tracks_recorded_rover_run(rover):
     assert v.state.mode == "HOLD" and not v.armed and v.link_ok
     assert v.last_fix.fix_type == 6 and v.home is not None
     assert v.link.stats.bad_frames == 0
+
+
+def test_tlog_writer_tap_roundtrip(tmp_path):
+    from tvpomdp_hil.mav.dialect import new_parser
+    from tvpomdp_hil.mav.tlog import TlogWriter
+
+    path = tmp_path / "session.tlog"
+    link = offline_link(clock_ns=lambda: 5_000_000_000)
+    with TlogWriter(path, unix_offset_ns=1_700_000_000_000_000_000) as tlog:
+        link.add_tap(tlog.tap)
+        link.feed(bytes(codec.vehicle_heartbeat(custom_mode=4).pack(new_parser(1, 1))))
+        link.send(codec.gcs_heartbeat())
+        link.feed(b"\x00\x01garbage")  # not tapped
+    back = frames(path)
+    assert [f.msg.get_srcSystem() for f in back] == [1, 255]
+    assert {f.t_unix_us for f in back} == {1_700_000_005_000_000}
+    assert codec.decode(back[0].msg).mode == "HOLD"
+
+
+def test_corrupt_tlog_tail_is_skipped(tmp_path):
+    data = ROVER.read_bytes()[:20_000]
+    broken = tmp_path / "broken.tlog"
+    broken.write_bytes(data[:10_000] + b"\xff" * 100 + data[10_000:15_003])
+    stats = TlogStats()
+    got = list(iter_tlog(broken, stats))
+    assert stats.frames == len(got) > 100 and stats.bad > 0

@@ -68,3 +68,38 @@ def iter_tlog(path: str | os.PathLike[str], stats: TlogStats | None = None) -> I
         stats.frames += 1
         yield TlogFrame(t_us, msg)
         i += 8 + length
+
+
+class TlogWriter:
+    """Write frames as a tlog (for MAVProxy / Mission Planner); use :meth:`tap` with ``Link.add_tap``.
+
+    Frames carry monotonic times; the tlog wants UNIX µs, so ``unix_offset_ns`` (UNIX − monotonic,
+    taken at construction by default) is added.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, unix_offset_ns: int | None = None) -> None:
+        import time
+
+        self.path = Path(path)
+        try:
+            self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise LinkError(f"tlog {self.path}: cannot create: {exc.strerror or exc}") from exc
+        self.unix_offset_ns = (time.time_ns() - time.monotonic_ns()) if unix_offset_ns is None else unix_offset_ns
+        self.frames = 0
+
+    def write(self, frame: bytes, unix_us: int) -> None:
+        self._f.write(_STAMP.pack(unix_us) + bytes(frame))
+        self.frames += 1
+
+    def tap(self, frame: Any) -> None:
+        self.write(frame.data, (frame.monotonic_ns + self.unix_offset_ns) // 1000)
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> TlogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

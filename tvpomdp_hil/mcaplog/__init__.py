@@ -12,11 +12,17 @@ from tvpomdp_hil.mcaplog.reader import (
     read_log,
     recover,
 )
-from tvpomdp_hil.mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity, stamp
+from tvpomdp_hil.mcaplog.schemas import (
+    location_fix,
+    location_fix_from,
+    log_entry,
+    log_level_from_mav_severity,
+    stamp,
+)
 from tvpomdp_hil.mcaplog.writer import LogWriter
 
 __all__ = [
     "ChannelInfo", "LogReader", "LogRecord", "LogWriter", "RecoverReport", "decode_metadata_value",
-    "location_fix", "log_entry", "log_level_from_mav_severity", "read_log", "recover", "schemas", "stamp",
+    "location_fix", "location_fix_from", "log_entry", "log_level_from_mav_severity", "read_log", "recover", "schemas", "stamp",
     "topics",
 ]

@@ -224,6 +224,13 @@ def location_fix(
     }
 
 
+def location_fix_from(fix: Any, t_ns: int, *, frame_id: str = "gps") -> dict[str, Any]:
+    """``foxglove.LocationFix`` from any object with ``lat_deg``, ``lon_deg``, ``alt_m`` (and optional
+    ``h_acc_m``/``v_acc_m`` 1-σ accuracies), e.g. :class:`tvpomdp_hil.mav.codec.Fix`."""
+    return location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=getattr(fix, "h_acc_m", None),
+                        v_sigma_m=getattr(fix, "v_acc_m", None), frame_id=frame_id)
+
+
 def log_level_from_mav_severity(severity: int) -> int:
     """MAV_SEVERITY (0 EMERGENCY .. 7 DEBUG) → Foxglove Log level."""
     if severity <= 1:
