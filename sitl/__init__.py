@@ -3,4 +3,77 @@
 It simulates the vehicle physics and the time-varying disturbances of the paper, and talks to any
 controller only over MAVLink. It never imports the controller, the estimators or the planners;
 pure shared helpers (schedules, geodesy, profiles) are fine.
+
+Start it
+--------
+``python -m sitl --vehicle usv --scenario usv-s2 --seed 7 --speedup 10`` or the same flags after
+``tvpomdp-hil sitl``. Links: ``--link tcpin:127.0.0.1:5760`` (default), ``udpout:127.0.0.1:14550``,
+``udpin:127.0.0.1:14551``; repeat ``--link`` for several; port 0 picks a free port. On startup it
+prints one ``sitl: link KIND:HOST:PORT`` line per endpoint and then ``sitl: ready (...)``; on exit one
+``sitl: stopped at sim S s after W s wall (R sim-s/wall-s); ...`` line. ``--duration SIM_S`` and
+``--max-wall-s S`` make it stop by itself; SIGTERM/SIGINT stop it cleanly.
+
+On the wire
+-----------
+MAVLink 2, ardupilotmega dialect, sysid 1 compid 1, HEARTBEAT 1 Hz with type 11 (boat, FRAME_CLASS 2)
+or 10 (rover), autopilot 3, Rover's mode numbers, base_mode and system_status as the real
+ArduRover V4.7.0-dev does; the parameter set is Rover's own 1235 parameters in its order plus the
+emulator's extras (:data:`sitl.params.EXTRA_PARAMS`). Default streams are Rover's 1 Hz set, except
+GPS_RAW_INT which goes out with every fix (SIM_GPS1_HZ, 10 Hz by default; ArduPilot streams it at
+1 Hz — request an interval if you depend on either).
+
+Boot takes 5 simulated seconds: INITIALISING until 1 s, GPS fix at 2 s, EKF origin and home at 3 s,
+pre-arm checks pass from 5 s ("EKF3 IMU0 is using GPS").
+
+Ground truth (evaluation only — a controller must not estimate from these)
+-------------------------------------------------------------------------
+- SIMSTATE: true lat/lng (degE7), true yaw; 1 Hz default (EXTRA1 group), rate settable.
+- NAMED_VALUE_FLOAT ``TRUE_T``: the true T_t of the current disturbance period;
+  ``TRUE_DEV``: that period's course deviation θ in degrees (0.0 when nominal; positive = ground
+  track rotated clockwise from the heading); ``TRUE_PER``: the period index (-1 before arming);
+  ``MISSION_T``: seconds since the first arming (-1 before). All four go out at 1 Hz (EXT_STAT
+  group) and once more at the start of every disturbance period.
+
+Mission time ``t`` (the schedule's clock) starts at the first arming; before it ``T = T(0)`` and the
+vehicle is undisturbed. Period ``k`` covers mission time ``[k P, (k+1) P)``, P = SIM_DIST_PERIOD.
+
+Lockstep protocol (``--lockstep``)
+---------------------------------
+Simulated time stands still until a client asks for it to move:
+
+1. Any client sends TIMESYNC with ``tc1 = 0`` (``ts1`` any value, e.g. its own clock in ns).
+2. The SITL first handles every message received before that TIMESYNC, in order, at the current
+   simulated time; then advances one frame (``--lockstep-frame-ms``, default 100 ms = one GPS period
+   at 10 Hz, i.e. 5 physics ticks of 20 ms), emitting all telemetry that falls due inside the frame.
+3. Finally it answers with TIMESYNC ``tc1 = simulated time in ns`` at the end of the frame,
+   ``ts1`` echoed. Everything the frame produced was sent before this reply.
+
+So a controller loop is: read telemetry → send setpoints → send TIMESYNC(tc1=0) → read until the
+TIMESYNC reply with its ``ts1`` arrives → repeat. Nothing advances otherwise (not even the guided
+timeout or the GCS failsafe, which run on simulated time), and with the same seed the run is the
+same whatever the machine's load. The lockstep TIMESYNC request and its reply bypass link fault
+injection (loss, latency, outage), so faults cannot deadlock the clock; in lockstep a full
+PARAM_REQUEST_LIST is answered at once; a new client (or UDP peer) gets one HEARTBEAT on its first
+packet so it can discover the vehicle while time is frozen. Outside lockstep, TIMESYNC requests are
+answered immediately with ``tc1`` = simulated time in ns, and the vehicle sends its own TIMESYNC
+(``tc1 = 0``) every 10 simulated seconds, as ArduPilot does.
+
+Faults
+------
+SIM_* parameters (settable at run time with PARAM_SET) and the matching CLI flags: SIM_MAV_LOSS_OUT /
+SIM_MAV_LOSS_IN (``--loss-out/--loss-in`` %), SIM_MAV_LAT_MS / SIM_MAV_JIT_MS (``--latency-ms``,
+``--jitter-ms``; simulated ms), SIM_MAV_DUP_PCT (``--dup``), SIM_MAV_CORR_PCT (``--corrupt``),
+SIM_MAV_OUTAGE_T/D (``--outage START,DUR``), SIM_GPS_DROP_T/D/TYP (``--gps-dropout START,DUR[,silent]``),
+SIM_GPS_GLT_T/D/N/E (``--gps-glitch START,DUR,N_M,E_M``), SIM_GPS_BAD_T/D/KIND and SIM_GPS_BAD_PCT
+(``--gps-bad START,DUR,KIND``, ``--gps-bad-pct``: 1 lat/lon INT32_MAX, 2 fix_type 2, 3 time_usec
+going backwards, 4 fix_type 0), plus ArduPilot's own SIM_GPS1_ENABLE (0 = no GPS) and
+SIM_GPS1_GLTCH_X/Y (static offsets in degrees). Disturbance: SIM_DIST_ENABLE, SIM_DIST_PERIOD,
+SIM_DIST_SIGMA, SIM_DIST_CLIP (deg), SIM_DIST_T_OVR (constant T; <0 = schedule). GPS: SIM_GPS1_HZ,
+SIM_GPS1_HSIGMA (m), SIM_GPS1_VERR_X/Y (velocity noise, m/s). SIM_SPEEDUP changes the speed-up.
+
+Modules: :mod:`~sitl.physics` and :mod:`~sitl.disturbance` (pure), :mod:`~sitl.autopilot` (Rover's
+state machine on simulated time), :mod:`~sitl.vehicle` (the tick), :mod:`~sitl.telemetry`,
+:mod:`~sitl.streams`, :mod:`~sitl.params`, :mod:`~sitl.missionproto`, :mod:`~sitl.faults`,
+:mod:`~sitl.links`, :mod:`~sitl.server` (the loop and the handlers), :mod:`~sitl.testing` (spawn one
+in tests).
 """

@@ -1,0 +1,158 @@
+"""Command line of the SITL, shared by ``python -m sitl`` and ``tvpomdp-hil sitl``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+
+from tvpomdp_hil.errors import ConfigError, TvpomdpError
+from tvpomdp_hil.profiles import load_profile
+from tvpomdp_hil.scenarios import Home, load_scenario
+
+from .links import parse_link
+from .params import make_param_store
+from .server import ServerOptions, SitlServer
+from .vehicle import SimConfig
+
+DEFAULT_LINK = "tcpin:127.0.0.1:5760"
+DEFAULT_SCENARIO = {"usv": "usv-s1", "turtlebot": "rover-s1"}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("vehicle and world")
+    g.add_argument("--vehicle", default=None, help="vehicle profile: usv, turtlebot or a TOML path (default: the scenario's)")
+    g.add_argument("--scenario", default=None, help="scenario name (usv-s1, usv-s2, rover-s1, rover-s2, rover-s3) or TOML path")
+    g.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    g.add_argument("--home", default=None, metavar="LAT,LON,ALT,HDG", help="start point and heading (default: the scenario's)")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
+    g.add_argument("--gps-sigma", type=float, default=None, metavar="M", help="GPS horizontal noise sigma (SIM_GPS1_HSIGMA)")
+    g.add_argument("--gps-hz", type=float, default=None, metavar="HZ", help="GPS fix rate (SIM_GPS1_HZ)")
+    g.add_argument("--no-disturbance", action="store_true", help="every period nominal (SIM_DIST_ENABLE=0)")
+    g.add_argument("--true-t", type=float, default=None, metavar="T", help="constant T instead of the schedule (SIM_DIST_T_OVR)")
+    t = p.add_argument_group("time and links")
+    t.add_argument("--link", action="append", default=None, metavar="URL",
+                   help=f"endpoint, mavutil form; repeatable (default {DEFAULT_LINK}); tcpin:, udpin:, udpout:")
+    t.add_argument("--speedup", type=float, default=1.0, metavar="K", help="K x real time; 0 or inf: as fast as possible")
+    t.add_argument("--lockstep", action="store_true", help="advance one frame per TIMESYNC request (protocol: sitl package docstring)")
+    t.add_argument("--lockstep-frame-ms", type=int, default=100, metavar="MS", help="lockstep frame length, multiple of 20 ms")
+    t.add_argument("--duration", type=float, default=None, metavar="SIM_S", help="stop at this simulated time")
+    t.add_argument("--max-wall-s", type=float, default=None, metavar="S", help="stop after this much wall-clock time")
+    t.add_argument("--epoch", type=float, default=None, metavar="UNIX_S", help="UNIX time of boot for SYSTEM_TIME (default: now)")
+    f = p.add_argument_group("fault injection (same as the SIM_* parameters; windows in simulated s since boot)")
+    f.add_argument("--loss-out", type=float, default=None, metavar="PCT", help="outgoing frame loss (SIM_MAV_LOSS_OUT)")
+    f.add_argument("--loss-in", type=float, default=None, metavar="PCT", help="incoming frame loss (SIM_MAV_LOSS_IN)")
+    f.add_argument("--latency-ms", type=float, default=None, metavar="MS", help="added latency each way (SIM_MAV_LAT_MS)")
+    f.add_argument("--jitter-ms", type=float, default=None, metavar="MS", help="uniform extra latency (SIM_MAV_JIT_MS)")
+    f.add_argument("--dup", type=float, default=None, metavar="PCT", help="outgoing duplication (SIM_MAV_DUP_PCT)")
+    f.add_argument("--corrupt", type=float, default=None, metavar="PCT", help="outgoing byte corruption (SIM_MAV_CORR_PCT)")
+    f.add_argument("--outage", default=None, metavar="START,DUR", help="link outage window (SIM_MAV_OUTAGE_T/D)")
+    f.add_argument("--gps-dropout", default=None, metavar="START,DUR[,silent]", help="no fix (fix_type 1), or no GPS_RAW_INT with ',silent'")
+    f.add_argument("--gps-glitch", default=None, metavar="START,DUR,NORTH_M,EAST_M", help="position jump window (SIM_GPS_GLT_*)")
+    f.add_argument("--gps-bad", default=None, metavar="START,DUR,KIND",
+                   help="bad fixes: kind 1 lat/lon INT32_MAX, 2 fix_type 2, 3 time backwards, 4 fix_type 0")
+    f.add_argument("--gps-bad-pct", type=float, default=None, metavar="PCT", help="random bad fixes (SIM_GPS_BAD_PCT)")
+
+
+def _floats(flag: str, text: str, n_min: int, n_max: int) -> list[str]:
+    parts = [s.strip() for s in text.split(",")]
+    if not n_min <= len(parts) <= n_max:
+        raise ConfigError(f"{flag} {text!r}: expected {n_min}..{n_max} comma-separated values")
+    return parts
+
+
+def _num(flag: str, s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise ConfigError(f"{flag}: not a number: {s!r}") from None
+    if not math.isfinite(v):
+        raise ConfigError(f"{flag}: must be finite, got {s!r}")
+    return v
+
+
+def param_overrides(args: argparse.Namespace) -> dict[str, float]:
+    """Every flag that maps to a parameter, then --param NAME=VALUE (which wins)."""
+    o: dict[str, float] = {}
+    simple = {
+        "gps_sigma": "SIM_GPS1_HSIGMA", "gps_hz": "SIM_GPS1_HZ", "true_t": "SIM_DIST_T_OVR", "loss_out": "SIM_MAV_LOSS_OUT",
+        "loss_in": "SIM_MAV_LOSS_IN", "latency_ms": "SIM_MAV_LAT_MS", "jitter_ms": "SIM_MAV_JIT_MS", "dup": "SIM_MAV_DUP_PCT",
+        "corrupt": "SIM_MAV_CORR_PCT", "gps_bad_pct": "SIM_GPS_BAD_PCT",
+    }
+    for attr, name in simple.items():
+        v = getattr(args, attr)
+        if v is not None:
+            o[name] = float(v)
+    if args.no_disturbance:
+        o["SIM_DIST_ENABLE"] = 0
+    if args.outage:
+        a = _floats("--outage", args.outage, 2, 2)
+        o["SIM_MAV_OUTAGE_T"], o["SIM_MAV_OUTAGE_D"] = _num("--outage", a[0]), _num("--outage", a[1])
+    if args.gps_dropout:
+        a = _floats("--gps-dropout", args.gps_dropout, 2, 3)
+        o["SIM_GPS_DROP_T"], o["SIM_GPS_DROP_D"] = _num("--gps-dropout", a[0]), _num("--gps-dropout", a[1])
+        if len(a) == 3:
+            if a[2] != "silent":
+                raise ConfigError(f"--gps-dropout: third value must be 'silent', got {a[2]!r}")
+            o["SIM_GPS_DROP_TYP"] = 1
+    if args.gps_glitch:
+        a = [_num("--gps-glitch", x) for x in _floats("--gps-glitch", args.gps_glitch, 4, 4)]
+        o["SIM_GPS_GLT_T"], o["SIM_GPS_GLT_D"], o["SIM_GPS_GLT_N"], o["SIM_GPS_GLT_E"] = a
+    if args.gps_bad:
+        a = [_num("--gps-bad", x) for x in _floats("--gps-bad", args.gps_bad, 3, 3)]
+        if int(a[2]) not in (1, 2, 3, 4):
+            raise ConfigError(f"--gps-bad: kind must be 1..4, got {a[2]:g}")
+        o["SIM_GPS_BAD_T"], o["SIM_GPS_BAD_D"], o["SIM_GPS_BAD_KIND"] = a
+    for kv in args.param:
+        if "=" not in kv:
+            raise ConfigError(f"--param {kv!r}: expected NAME=VALUE")
+        k, v = kv.split("=", 1)
+        o[k.strip().upper()] = _num(f"--param {k}", v)
+    return o
+
+
+def build_server(args: argparse.Namespace) -> SitlServer:
+    scen_name = args.scenario
+    veh = args.vehicle
+    if scen_name is None:
+        scen_name = DEFAULT_SCENARIO.get(veh or "usv", "usv-s1")
+    scenario = load_scenario(scen_name)
+    profile = load_profile(veh or scenario.vehicle)
+    home = None
+    if args.home:
+        a = [_num("--home", x) for x in _floats("--home", args.home, 4, 4)]
+        if not (-90 <= a[0] <= 90 and -180 <= a[1] <= 180):
+            raise ConfigError(f"--home {args.home!r}: latitude/longitude out of range")
+        home = Home(a[0], a[1], a[2], a[3])
+    overrides = param_overrides(args)
+    unknown = sorted(set(overrides) - set(make_param_store(profile.frame).names))
+    if unknown:
+        raise ConfigError(f"unknown parameter(s): {', '.join(unknown)}")
+    if args.lockstep_frame_ms < 20 or args.lockstep_frame_ms % 20:
+        raise ConfigError(f"--lockstep-frame-ms must be a positive multiple of 20, got {args.lockstep_frame_ms}")
+    if args.speedup < 0 or math.isnan(args.speedup):
+        raise ConfigError(f"--speedup must be >= 0, got {args.speedup}")
+    links = [parse_link(u) for u in (args.link or [DEFAULT_LINK])]
+    cfg = SimConfig(profile, scenario, seed=args.seed, home=home, param_overrides=overrides)
+    opts = ServerOptions(
+        links=links, speedup=args.speedup, lockstep=args.lockstep, lockstep_frame_us=args.lockstep_frame_ms * 1000,
+        duration_s=args.duration, max_wall_s=args.max_wall_s,
+        epoch_us=None if args.epoch is None else int(args.epoch * 1e6),
+    )
+    return SitlServer(cfg, opts)
+
+
+def run(args: argparse.Namespace) -> int:
+    return build_server(args).run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sitl", description="ArduPilot-Rover-like SITL for USVs and rovers (see sitl docs)")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except TvpomdpError as e:
+        print(f"sitl: error: {e}", file=sys.stderr)
+        return 2

@@ -1,0 +1,294 @@
+"""Network endpoints in mavutil's notation, non-blocking, many clients, never fatal.
+
+- ``tcpin:HOST:PORT`` listens; every accepted client is its own channel (own sequence numbers and
+  stream rates, like a separate ArduPilot serial port). A client that goes away is dropped quietly.
+- ``udpin:HOST:PORT`` (also ``udp:``) binds; one channel answering every peer that has written to it.
+- ``udpout:HOST:PORT`` sends to a fixed address; replies to its socket are read too.
+
+Port 0 binds an ephemeral port; :attr:`Endpoint.bound` gives the real address. Bytes that do not
+parse are counted per channel (:attr:`Channel.bad_bytes`), never raised.
+"""
+
+from __future__ import annotations
+
+import selectors
+import socket
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+from tvpomdp_hil.errors import LinkError
+
+from .mavlink import mavlink, new_codec
+from .streams import StreamTable
+
+MAX_TX_BUFFER = 4 << 20  # a TCP client this far behind loses frames instead of blocking the SITL
+MAX_UDP_PEERS = 8
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    kind: str  # tcpin | udpin | udpout
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_link(text: str) -> LinkSpec:
+    """Parse ``tcpin:HOST:PORT`` / ``udpin:`` / ``udp:`` / ``udpout:``; errors name the value."""
+    parts = text.strip().split(":")
+    if len(parts) != 3:
+        raise LinkError(f"--link {text!r}: expected KIND:HOST:PORT, e.g. tcpin:127.0.0.1:5760")
+    kind, host, port_s = parts
+    kind = {"udp": "udpin"}.get(kind.lower(), kind.lower())
+    if kind not in ("tcpin", "udpin", "udpout"):
+        raise LinkError(f"--link {text!r}: kind must be tcpin, udpin, udp or udpout, got {kind!r}")
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise LinkError(f"--link {text!r}: port must be an integer, got {port_s!r}") from None
+    if not 0 <= port <= 65535 or (kind == "udpout" and port == 0):
+        raise LinkError(f"--link {text!r}: port out of range: {port}")
+    return LinkSpec(kind, host or "127.0.0.1", port)
+
+
+@dataclass(eq=False)
+class Channel:
+    """One MAVLink conversation: its own codec (sequence numbers), parser and stream table."""
+
+    name: str
+    endpoint: Endpoint
+    streams: StreamTable
+    codec: mavlink.MAVLink = field(default_factory=new_codec)
+    parser: mavlink.MAVLink = field(default_factory=new_codec)
+    sock: socket.socket | None = None
+    txbuf: bytearray = field(default_factory=bytearray)
+    alive: bool = True
+    rx_msgs: int = 0
+    bad_bytes: int = 0
+    tx_frames: int = 0
+    tx_dropped: int = 0
+    signing_seen: int = 0
+    last_peer: tuple[str, int] | None = None
+
+    def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self.codec)
+        self.codec.seq = (self.codec.seq + 1) & 0xFF
+        return buf
+
+    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Decode what arrived; bad bytes are counted and skipped."""
+        out: list[mavlink.MAVLink_message] = []
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self.bad_bytes += len(data)
+            self.parser.buf = bytearray()
+            self.parser.buf_index = 0
+            return out
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.bad_bytes += len(m.get_msgbuf() or b"")
+                continue
+            self.rx_msgs += 1
+            out.append(m)
+        return out
+
+
+class Endpoint:
+    """Base class; subclasses own sockets and create channels."""
+
+    spec: LinkSpec
+    bound: tuple[str, int]
+
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> None:
+        self.spec = spec
+        self.sel = sel
+        self.gps_interval_us = gps_interval_us
+        self.channels: list[Channel] = []
+
+    def new_channel(self, name: str, sock: socket.socket | None = None) -> Channel:
+        ch = Channel(name, self, StreamTable.rover_defaults(self.gps_interval_us), sock=sock)
+        self.channels.append(ch)
+        return ch
+
+    @property
+    def url(self) -> str:
+        return f"{self.spec.kind}:{self.bound[0]}:{self.bound[1]}"
+
+    def on_readable(self, key: selectors.SelectorKey) -> Iterator[tuple[Channel, bytes]]:
+        raise NotImplementedError
+
+    def send(self, ch: Channel, data: bytes) -> None:
+        raise NotImplementedError
+
+    def on_writable(self, key: selectors.SelectorKey) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class TcpInEndpoint(Endpoint):
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> None:
+        super().__init__(spec, sel, gps_interval_us)
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((spec.host, spec.port))
+        except OSError as e:
+            s.close()
+            raise LinkError(f"cannot listen on {spec}: {e}") from None
+        s.listen(8)
+        s.setblocking(False)
+        self.listener = s
+        self.bound = s.getsockname()[:2]
+        sel.register(s, selectors.EVENT_READ, (self, None))
+        self._n = 0
+
+    def on_readable(self, key: selectors.SelectorKey) -> Iterator[tuple[Channel, bytes]]:
+        ch: Channel | None = key.data[1]
+        if ch is None:
+            try:
+                conn, addr = self.listener.accept()
+            except OSError:
+                return
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._n += 1
+            ch = self.new_channel(f"{self.spec.kind}:{self.bound[1]}#{self._n}", conn)
+            ch.last_peer = addr[:2]
+            self.sel.register(conn, selectors.EVENT_READ, (self, ch))
+            return
+        try:
+            data = ch.sock.recv(65536) if ch.sock else b""
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self.drop(ch)
+            return
+        yield ch, data
+
+    def drop(self, ch: Channel) -> None:
+        if not ch.alive:
+            return
+        ch.alive = False
+        if ch.sock is not None:
+            try:
+                self.sel.unregister(ch.sock)
+            except (KeyError, ValueError):
+                pass
+            ch.sock.close()
+        if ch in self.channels:
+            self.channels.remove(ch)
+
+    def send(self, ch: Channel, data: bytes) -> None:
+        if not ch.alive or ch.sock is None:
+            return
+        if ch.txbuf:
+            if len(ch.txbuf) + len(data) > MAX_TX_BUFFER:
+                ch.tx_dropped += 1
+                return
+            ch.txbuf += data
+            return
+        try:
+            n = ch.sock.send(data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:
+            self.drop(ch)
+            return
+        if n < len(data):
+            ch.txbuf += data[n:]
+            self.sel.modify(ch.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, (self, ch))
+
+    def on_writable(self, key: selectors.SelectorKey) -> None:
+        ch: Channel | None = key.data[1]
+        if ch is None or not ch.alive or ch.sock is None:
+            return
+        try:
+            n = ch.sock.send(ch.txbuf)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self.drop(ch)
+            return
+        del ch.txbuf[:n]
+        if not ch.txbuf:
+            self.sel.modify(ch.sock, selectors.EVENT_READ, (self, ch))
+
+    def close(self) -> None:
+        for ch in list(self.channels):
+            self.drop(ch)
+        try:
+            self.sel.unregister(self.listener)
+        except (KeyError, ValueError):
+            pass
+        self.listener.close()
+
+
+class UdpEndpoint(Endpoint):
+    """``udpin`` (bind, answer peers) or ``udpout`` (send to a fixed peer)."""
+
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> None:
+        super().__init__(spec, sel, gps_interval_us)
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setblocking(False)
+        self.peers: list[tuple[str, int]] = []
+        try:
+            if spec.kind == "udpin":
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                s.bind((spec.host, spec.port))
+                self.bound = s.getsockname()[:2]
+            else:
+                s.bind(("127.0.0.1" if spec.host in ("127.0.0.1", "localhost") else "0.0.0.0", 0))
+                self.peers.append((spec.host, spec.port))
+                self.bound = (spec.host, spec.port)
+        except OSError as e:
+            s.close()
+            raise LinkError(f"cannot open {spec}: {e}") from None
+        self.sock = s
+        self.channel = self.new_channel(str(spec))
+        sel.register(s, selectors.EVENT_READ, (self, self.channel))
+
+    def on_readable(self, key: selectors.SelectorKey) -> Iterator[tuple[Channel, bytes]]:
+        for _ in range(64):
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable on udpout: the peer is not up yet
+                return
+            if self.spec.kind == "udpin":
+                peer = addr[:2]
+                if peer in self.peers:
+                    self.peers.remove(peer)
+                self.peers.append(peer)
+                del self.peers[:-MAX_UDP_PEERS]
+            self.channel.last_peer = addr[:2]
+            yield self.channel, data
+
+    def send(self, ch: Channel, data: bytes) -> None:
+        for peer in self.peers:
+            try:
+                self.sock.sendto(data, peer)
+            except (BlockingIOError, InterruptedError):
+                ch.tx_dropped += 1
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        try:
+            self.sel.unregister(self.sock)
+        except (KeyError, ValueError):
+            pass
+        self.sock.close()
+
+
+def open_endpoint(spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> Endpoint:
+    if spec.kind == "tcpin":
+        return TcpInEndpoint(spec, sel, gps_interval_us)
+    return UdpEndpoint(spec, sel, gps_interval_us)
