@@ -1,0 +1,246 @@
+"""GPS fixes → per-step evidence: likelihood integrals, course std, fix and step rejection."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import quad
+
+from tvpomdp_hil.evidence import (
+    CourseEvidence,
+    EvidenceConfig,
+    clipped_gaussian_mass,
+    course_likelihoods,
+    nominal_posterior,
+    wrap_angle,
+)
+
+DEG = math.pi / 180.0
+
+
+def _drive(ev: CourseEvidence, rng: np.random.Generator, t0: float, seconds: float, speed: float,
+           course: float, start: tuple[float, float] = (0.0, 0.0), sigma: float = 1.5,
+           rate: float = 10.0) -> tuple[float, float]:
+    """Straight run at constant speed and course from ``start``; return the end position."""
+    n = int(round(seconds * rate))
+    e, nn = start
+    for i in range(1, n + 1):
+        t = t0 + i / rate
+        e1 = start[0] + speed * math.cos(course) * i / rate
+        n1 = start[1] + speed * math.sin(course) * i / rate
+        ev.add_fix(t, e1 + rng.normal(0.0, sigma), n1 + rng.normal(0.0, sigma))
+        e, nn = e1, n1
+    return e, nn
+
+
+# -- likelihoods ----------------------------------------------------------------------------------
+
+
+def _clipped_mc(delta: float, s: float, sd: float, c: float, rng: np.random.Generator, n: int) -> float:
+    theta = np.clip(rng.normal(0.0, sd, n), -c, c)
+    return float(np.mean(np.exp(-0.5 * ((delta - theta) / s) ** 2) / (s * math.sqrt(2 * math.pi))))
+
+
+@pytest.mark.parametrize("delta_deg", [-14.0, -10.0, -3.0, 0.0, 2.5, 9.0, 12.0])
+@pytest.mark.parametrize("s_deg, sd_deg", [(1.3, 10.0), (2.6, 5.0), (6.0, 10.0)])
+def test_deviation_likelihood_matches_monte_carlo(delta_deg: float, s_deg: float, sd_deg: float) -> None:
+    rng = np.random.default_rng(7)
+    d, s, sd, c = delta_deg * DEG, s_deg * DEG, sd_deg * DEG, 10 * DEG
+    _, l_dev = course_likelihoods(d, s, sd, c)
+    mc = _clipped_mc(d, s, sd, c, rng, 400_000)
+    assert l_dev == pytest.approx(mc, rel=0.02, abs=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["clipped", "truncated"])
+@pytest.mark.parametrize("delta_deg", [-11.0, -4.0, 0.0, 6.0, 10.0])
+def test_deviation_likelihood_matches_quadrature(kind: str, delta_deg: float) -> None:
+    d, s, sd, c = delta_deg * DEG, 1.8 * DEG, 10 * DEG, 10 * DEG
+
+    def n(x: float, sdev: float) -> float:
+        return math.exp(-0.5 * (x / sdev) ** 2) / (sdev * math.sqrt(2 * math.pi))
+
+    cont, _ = quad(lambda th: n(d - th, s) * n(th, sd), -c, c, points=[d], epsabs=1e-12)
+    mass = clipped_gaussian_mass(sd, c)
+    want = cont + mass * (n(d - c, s) + n(d + c, s)) if kind == "clipped" else cont / (1 - 2 * mass)
+    assert course_likelihoods(d, s, sd, c, kind)[1] == pytest.approx(want, rel=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    s=st.floats(0.2 * DEG, 8 * DEG),
+    sd=st.floats(1 * DEG, 20 * DEG),
+    c=st.floats(2 * DEG, 20 * DEG),
+    kind=st.sampled_from(["clipped", "truncated"]),
+)
+def test_likelihoods_are_densities_in_the_residual(s: float, sd: float, c: float, kind: str) -> None:
+    lim = c + 12 * s
+    for which in (0, 1):
+        total, _ = quad(lambda d: course_likelihoods(d, s, sd, c, kind)[which], -lim, lim, limit=200,
+                        points=[-c, 0.0, c])
+        assert total == pytest.approx(1.0, abs=1e-6)
+
+
+def test_likelihood_symmetry_and_bad_args() -> None:
+    a = course_likelihoods(3 * DEG, 2 * DEG, 10 * DEG, 10 * DEG)
+    b = course_likelihoods(-3 * DEG, 2 * DEG, 10 * DEG, 10 * DEG)
+    assert a == pytest.approx(b)
+    with pytest.raises(ValueError, match="sigma"):
+        course_likelihoods(0.0, 0.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="kind"):
+        course_likelihoods(0.0, 0.1, 0.1, 0.1, kind="folded")
+
+
+def test_nominal_posterior_and_wrap() -> None:
+    lk = np.array([[2.0, 1.0], [1.0, 3.0]])
+    assert nominal_posterior(lk, 0.5) == pytest.approx([2 / 3, 0.25])
+    assert nominal_posterior(lk, 0.8)[0] == pytest.approx(0.8 * 2 / (0.8 * 2 + 0.2))
+    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap_angle(-0.1) == pytest.approx(-0.1)
+
+
+# -- course std -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("speed, seconds", [(2.5, 10.0), (0.22, 30.0)])
+def test_course_std_matches_analytic_and_empirical_spread(speed: float, seconds: float) -> None:
+    rng = np.random.default_rng(11)
+    cfg = EvidenceConfig(max_speed_mps=max(speed, 0.5), settle_margin_s=0.0)
+    residuals, sigmas = [], []
+    for _ in range(300):
+        ev = CourseEvidence(cfg)
+        ev.start_step(0.0, 0.4, speed)
+        _drive(ev, rng, 0.0, seconds, speed, 0.4)
+        se = ev.finish_step(seconds)
+        assert se.usable, se.reason
+        residuals.append(se.residual_rad)
+        sigmas.append(se.sigma_rad)
+    n = int(seconds * 10)
+    # σ_v² = σ²/Σ(t−t̄)² with Σ(t−t̄)² = dt² n (n²−1)/12 for n fixes dt apart; σ_χ = σ_v/|v|
+    analytic = 1.5 / math.sqrt(0.01 * n * (n * n - 1) / 12.0) / speed
+    assert np.median(sigmas) == pytest.approx(analytic, rel=0.05)
+    assert np.std(residuals) == pytest.approx(np.mean(sigmas), rel=0.12)
+    assert abs(np.mean(residuals)) < 4 * np.mean(sigmas) / math.sqrt(300)
+
+
+def test_turn_transient_is_left_out_of_the_fit() -> None:
+    cfg = EvidenceConfig(yaw_rate_max_rad_s=30 * DEG, settle_margin_s=0.5)
+    ev = CourseEvidence(cfg)
+    rng = np.random.default_rng(2)
+    ev.start_step(0.0, 0.0, 2.0)
+    end = _drive(ev, rng, 0.0, 10.0, 2.0, 0.0)
+    first = ev.finish_step(10.0)
+    assert first.n_fixes == 96  # no previous command, moving from rest: margin only (t >= 0.5 s)
+    assert ev.settle_time_s(90 * DEG) == pytest.approx(3.5)
+    ev.start_step(10.0, 90 * DEG, 2.0)
+    _drive(ev, rng, 10.0, 10.0, 2.0, 90 * DEG, start=end)
+    second = ev.finish_step(20.0)
+    assert second.n_fixes == 66  # t >= 10 + 90°/(30°/s) + 0.5 s = 13.5 s
+    assert second.fit_span_s == pytest.approx(6.5)
+
+
+# -- rejection ------------------------------------------------------------------------------------
+
+
+def test_bad_fixes_are_rejected_with_reasons() -> None:
+    ev = CourseEvidence(EvidenceConfig(max_speed_mps=2.5))
+    assert ev.add_fix(0.0, 0.0, 0.0).accepted
+    r = ev.add_fix(0.1, math.nan, 0.0)
+    assert not r.accepted and r.reason == "nan"
+    r = ev.add_fix(0.1, 0.1, 0.0)
+    assert r.accepted
+    r = ev.add_fix(0.05, 0.1, 0.0)
+    assert not r.accepted and "backwards" in r.reason
+    r = ev.add_fix(0.1, 0.2, 0.0)
+    assert not r.accepted and "repeated" in r.reason
+    r = ev.add_fix(0.2, 50.0, 0.0)
+    assert not r.accepted and r.reason.startswith("jump of 49.9 m")
+    assert ev.add_fix(0.3, 0.5, 0.0).accepted
+    assert (ev.fixes_accepted, ev.fixes_rejected) == (3, 4)
+
+
+def test_filter_restarts_after_a_relocation() -> None:
+    ev = CourseEvidence(EvidenceConfig(max_speed_mps=1.0, reacquire_after=5))
+    ev.add_fix(0.0, 0.0, 0.0)
+    results = [ev.add_fix(0.1 * (i + 1), 500.0, 0.0) for i in range(7)]
+    assert [r.accepted for r in results] == [False] * 5 + [True, True]
+    est = ev.estimate()
+    assert est is not None and est.east_m == pytest.approx(500.0, abs=1.0)
+
+
+def test_filtered_track_follows_the_vehicle() -> None:
+    rng = np.random.default_rng(5)
+    ev = CourseEvidence()
+    assert ev.estimate() is None
+    ev.start_step(0.0, 30 * DEG, 2.0)
+    _drive(ev, rng, 0.0, 20.0, 2.0, 30 * DEG)
+    est = ev.estimate()
+    assert est is not None
+    assert est.east_m == pytest.approx(40 * math.cos(30 * DEG), abs=1.5)
+    assert est.north_m == pytest.approx(40 * math.sin(30 * DEG), abs=1.5)
+    assert est.speed_mps == pytest.approx(2.0, abs=0.3)
+    assert est.course_rad == pytest.approx(30 * DEG, abs=8 * DEG)
+    ahead = ev.estimate(21.0)
+    assert ahead is not None and ahead.t_s == 21.0
+    assert math.hypot(ahead.east_m - est.east_m, ahead.north_m - est.north_m) == pytest.approx(est.speed_mps, rel=1e-6)
+    assert ahead.covariance[0, 0] > est.covariance[0, 0]
+
+
+def test_steps_without_evidence_say_why() -> None:
+    rng = np.random.default_rng(3)
+    ev = CourseEvidence()
+    ev.start_step(0.0, 0.0, 0.0)  # zero thrust
+    _drive(ev, rng, 0.0, 10.0, 0.0, 0.0)
+    se = ev.finish_step(10.0)
+    assert not se.usable and "commanded speed" in se.reason and se.z == 0.5
+    assert list(se.likelihood) == [1.0, 1.0]
+
+    ev.start_step(10.0, 0.0, 2.0)  # commanded, but the vehicle does not move
+    _drive(ev, rng, 10.0, 10.0, 0.0, 0.0)
+    se = ev.finish_step(20.0)
+    assert not se.usable and "too low for the GPS noise" in se.reason
+
+    ev.start_step(20.0, 0.0, 2.0)
+    for i in range(1, 6):
+        ev.add_fix(20.0 + i, 2.0 * i, 0.0)
+    se = ev.finish_step(30.0)
+    assert not se.usable and "fixes after the turn transient" in se.reason
+
+    ev.start_step(30.0, 0.0, 2.0)  # goes 60 deg off: outside both hypotheses
+    _drive(ev, rng, 30.0, 10.0, 2.0, 60 * DEG, start=(10.0, 0.0))
+    se = ev.finish_step(40.0)
+    assert not se.usable and "beyond the clip" in se.reason
+
+    with pytest.raises(RuntimeError, match="start_step"):
+        ev.finish_step(50.0)
+    with pytest.raises(ValueError, match="finite"):
+        ev.start_step(50.0, math.nan, 1.0)
+
+
+def test_deviated_step_scores_low_and_nominal_high() -> None:
+    rng = np.random.default_rng(9)
+    ev = CourseEvidence(EvidenceConfig(settle_margin_s=0.0))
+    ev.start_step(0.0, 0.0, 2.5)
+    end = _drive(ev, rng, 0.0, 10.0, 2.5, 0.0)
+    nominal = ev.finish_step(10.0)
+    ev.start_step(10.0, 0.0, 2.5)
+    _drive(ev, rng, 10.0, 10.0, 2.5, 10 * DEG, start=end)
+    deviated = ev.finish_step(20.0)
+    assert nominal.usable and deviated.usable
+    assert nominal.z > 0.8 and deviated.z < 0.05
+    assert deviated.residual_rad == pytest.approx(10 * DEG, abs=4 * deviated.sigma_rad)
+    assert deviated.likelihood[1] > deviated.likelihood[0]
+
+
+def test_config_validation_and_from_profile() -> None:
+    from tvpomdp_hil.profiles import load_profile
+
+    with pytest.raises(ValueError, match="gps_sigma_m"):
+        CourseEvidence(EvidenceConfig(gps_sigma_m=0.0))
+    cfg = EvidenceConfig.from_profile(load_profile("turtlebot"), settle_margin_s=1.0)
+    assert cfg.deviation_sigma_rad == pytest.approx(5 * DEG)
+    assert cfg.max_speed_mps == pytest.approx(0.22)
+    assert cfg.settle_margin_s == 1.0

@@ -1,0 +1,451 @@
+"""What MPSE observes: GPS fixes turned into one piece of evidence about ``T_t`` per decision step.
+
+The disturbance
+    In every decision step the vehicle draws one outcome: *nominal* with probability ``T_t``, or
+    *deviated*, in which case its course over ground is rotated by ``θ ~ N(0, σ_d²)`` clipped to
+    ``±clip`` (the clip puts point masses of ``Φ(-clip/σ_d)`` at each bound). The heading is not
+    rotated, so a compass says nothing; only the GPS track does.
+
+The evidence of a step
+    1. *Track filter.* Every fix goes through a constant-velocity Kalman filter (filterpy
+       ``KalmanFilter``: state east, north, v_east, v_north; measurement = fix with ``R = σ² I``;
+       ``Q`` from a white-acceleration model). It gives the controller its filtered position and
+       velocity, and it gates fixes (NaN, time going backwards, a jump no vehicle of this top speed
+       could make). Its velocity is *not* used as the evidence: to follow speed changes and turns it
+       must forget, and a filter that forgets resolves the course several times worse than a fit of
+       the whole step (measured, see the report in ``rollout``).
+    2. *Step fit.* The course over ground ``χ`` of the step is the direction of a least-squares
+       straight-line fit ``p(t) = p₀ + v t`` of the step's accepted fixes (running sums, O(1) per
+       fix). Fixes of the turn transient are left out: the autopilot slews its heading at most at
+       ``yaw_rate_max``, so after a course change of ``Δ`` the first ``|Δ|/yaw_rate_max + margin``
+       seconds describe the turn, not the new course. Speed changes (thrust lag) move the fixes
+       along the line only and do not bias the direction. With fixes of white noise ``σ`` at times
+       ``t_k``, ``var(v_e) = var(v_n) = σ_v² = σ² / Σ(t_k − t̄)²``; the cross-track part of that error
+       turns the course, so ``σ_χ = sqrt((σ_v/|v|)² + σ_c²)`` (``σ_c`` an optional course-keeping
+       noise of the autopilot, 0 in the pure model). For ``n`` fixes evenly over ``L`` seconds,
+       ``σ_χ ≈ σ √(12/n) / (|v| L)``: ~1.2° for the USV at 2.5 m/s over 10 s, ~2.6° for the rover at
+       0.22 m/s over 30 s.
+    3. *Residual.* ``δ = wrap(χ − χ_cmd)`` against the course commanded for the step.
+    4. *Likelihoods.* ``ℓ_nom = N(δ; 0, σ_χ²)`` and ``ℓ_dev = ∫ N(δ; θ, σ_χ²) p(θ) dθ`` over the
+       clipped (or, optionally, truncated) Gaussian, in closed form: the Gaussian part is a product
+       of normals, ``N(δ; 0, σ_χ²+σ_d²)·[Φ((c−μ)/τ) − Φ((−c−μ)/τ)]`` with ``μ = δσ_d²/(σ_χ²+σ_d²)``,
+       ``τ² = σ_χ²σ_d²/(σ_χ²+σ_d²)``; each clip mass adds ``Φ(−c/σ_d)·N(δ; ±c, σ_χ²)``.
+    5. *Observation.* ``z = ℓ_nom/(ℓ_nom + ℓ_dev)``, the nominal-evidence score in ``[0, 1]``: the
+       posterior probability that the step was nominal under an even prior. The posterior under a
+       prior ``T`` is ``T ℓ_nom / (T ℓ_nom + (1−T) ℓ_dev)``; estimators take the pair ``ℓ`` (the
+       EM-style expected count of nominal outcomes) and MPSE scores the series of ``z``.
+
+A step carries no evidence (``usable = False``, the estimators skip it) when it has too few fixes
+after the transient, when the commanded or fitted speed is too low for the noise (a USV at zero
+thrust), when the fit is not finite, or when the residual lies beyond ``clip + outlier_sigmas·σ_χ``
+(impossible under both hypotheses: the model does not describe that step, so it must not count as a
+deviation); ``reason`` says which.
+
+Pure: time and fixes are arguments, no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.special import ndtr
+
+__all__ = [
+    "CourseEvidence",
+    "EvidenceConfig",
+    "FixResult",
+    "StepEvidence",
+    "TrackEstimate",
+    "clipped_gaussian_mass",
+    "course_likelihoods",
+    "nominal_posterior",
+    "wrap_angle",
+]
+
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` (rad) wrapped to ``[-π, π)``."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _normal_pdf(x: float, sd: float) -> float:
+    return math.exp(-0.5 * (x / sd) ** 2) / (sd * _SQRT_2PI)
+
+
+def clipped_gaussian_mass(sigma_rad: float, clip_rad: float) -> float:
+    """Mass ``Φ(-clip/σ)`` a clipped ``N(0, σ²)`` puts on each bound ``±clip``."""
+    return float(ndtr(-clip_rad / sigma_rad))
+
+
+def course_likelihoods(
+    residual_rad: float,
+    sigma_chi_rad: float,
+    deviation_sigma_rad: float,
+    clip_rad: float,
+    kind: str = "clipped",
+) -> tuple[float, float]:
+    """``(ℓ_nom, ℓ_dev)`` (densities, 1/rad) of a course residual ``δ`` measured with std ``σ_χ``.
+
+    ``ℓ_nom = N(δ; 0, σ_χ²)``; ``ℓ_dev = ∫ N(δ; θ, σ_χ²) p(θ) dθ`` with ``p`` the deviation law:
+    ``kind="clipped"`` (``N(0, σ_d²)`` clipped to ``±clip``: point masses at the bounds, the paper's
+    model) or ``kind="truncated"`` (renormalised on ``(-clip, clip)``). Exact, closed form.
+    """
+    d, s, sd, c = residual_rad, sigma_chi_rad, deviation_sigma_rad, clip_rad
+    if not (s > 0.0 and sd > 0.0 and c > 0.0):
+        raise ValueError(f"sigmas and clip must be > 0, got sigma_chi={s}, sigma_d={sd}, clip={c}")
+    l_nom = _normal_pdf(d, s)
+    var = s * s + sd * sd
+    mu = d * sd * sd / var
+    tau = s * sd / math.sqrt(var)
+    inside = float(ndtr((c - mu) / tau) - ndtr((-c - mu) / tau))
+    gauss_part = _normal_pdf(d, math.sqrt(var)) * inside
+    if kind == "clipped":
+        l_dev = gauss_part + clipped_gaussian_mass(sd, c) * (_normal_pdf(d - c, s) + _normal_pdf(d + c, s))
+    elif kind == "truncated":
+        l_dev = gauss_part / (1.0 - 2.0 * clipped_gaussian_mass(sd, c))
+    else:
+        raise ValueError(f"kind must be 'clipped' or 'truncated', got {kind!r}")
+    return l_nom, l_dev
+
+
+def nominal_posterior(likelihood: np.ndarray, prior_nominal: float | np.ndarray) -> np.ndarray:
+    """``P(nominal | evidence)`` for likelihood pairs ``(…, 2)`` under the prior ``T``."""
+    lk = np.asarray(likelihood, dtype=float)
+    num = prior_nominal * lk[..., 0]
+    return num / (num + (1.0 - prior_nominal) * lk[..., 1])
+
+
+@dataclass(frozen=True)
+class EvidenceConfig:
+    """Parameters of the GPS → evidence map (SI units).
+
+    ``gps_sigma_m``/``gps_rate_hz``: fix noise per axis and nominal rate; ``deviation_sigma_rad``,
+    ``clip_rad``, ``deviation_kind``: the deviation law; ``yaw_rate_max_rad_s`` and
+    ``settle_margin_s``: the turn transient left out of the fit; ``max_speed_mps``: the jump gate;
+    ``accel_sigma_mps2``: white-acceleration noise of the track filter; ``course_noise_rad``:
+    course-keeping noise of the autopilot added to ``σ_χ`` in quadrature (0 for the pure model);
+    ``min_fixes``, ``min_speed_mps``, ``min_speed_snr``: below these a step carries no evidence;
+    ``jump_sigmas``: noise allowance of the jump gate; ``reacquire_after``: consecutive jump rejections
+    after which the filter restarts at the new position; ``outlier_sigmas``: residual gate.
+    """
+
+    gps_sigma_m: float = 1.5
+    gps_rate_hz: float = 10.0
+    deviation_sigma_rad: float = math.radians(10.0)
+    clip_rad: float = math.radians(10.0)
+    deviation_kind: str = "clipped"
+    yaw_rate_max_rad_s: float = math.radians(30.0)
+    settle_margin_s: float = 0.5
+    max_speed_mps: float = 2.5
+    accel_sigma_mps2: float = 0.5
+    course_noise_rad: float = 0.0
+    min_fixes: int = 10
+    min_speed_mps: float = 0.05
+    min_speed_snr: float = 5.0
+    jump_sigmas: float = 6.0
+    outlier_sigmas: float = 6.0
+    reacquire_after: int = 20
+
+    @classmethod
+    def from_profile(cls, profile, **overrides) -> EvidenceConfig:  # noqa: ANN001 - VehicleProfile
+        """The config for a :class:`~tvpomdp_hil.profiles.VehicleProfile` (GPS, disturbance, dynamics)."""
+        kw = dict(
+            gps_sigma_m=profile.gps.sigma_m,
+            gps_rate_hz=profile.gps.rate_hz,
+            deviation_sigma_rad=profile.disturbance.sigma_rad,
+            clip_rad=profile.disturbance.clip_rad,
+            yaw_rate_max_rad_s=profile.dynamics.yaw_rate_max_rad_s,
+            max_speed_mps=profile.dynamics.max_speed_mps,
+        )
+        kw.update(overrides)
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class StepEvidence:
+    """The evidence of one decision step that started at ``t_s`` (s).
+
+    ``likelihood = (ℓ_nom, ℓ_dev)`` (1/rad), ``z = ℓ_nom/(ℓ_nom+ℓ_dev)``; ``residual_rad`` = fitted
+    minus commanded course, ``sigma_rad`` its std; ``course_rad``/``speed_mps`` the fitted course over
+    ground and speed; ``n_fixes`` fixes used in the fit over ``fit_span_s``; ``usable`` False with a
+    ``reason`` when the step carries no evidence (then ``likelihood`` is ``(1, 1)`` and ``z`` 0.5).
+    """
+
+    t_s: float
+    likelihood: np.ndarray
+    z: float
+    residual_rad: float
+    sigma_rad: float
+    n_fixes: int
+    usable: bool
+    reason: str = ""
+    course_rad: float = math.nan
+    speed_mps: float = math.nan
+    commanded_course_rad: float = math.nan
+    fit_span_s: float = 0.0
+    fit_rms_m: float = math.nan
+
+
+@dataclass(frozen=True)
+class FixResult:
+    """Whether a fix was accepted; if not, why (``"nan"``, ``"time went backwards"``, ``"jump …"``)."""
+
+    accepted: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class TrackEstimate:
+    """Filtered state at ``t_s``: position (m, ENU), velocity (m/s), 4×4 covariance."""
+
+    t_s: float
+    east_m: float
+    north_m: float
+    v_east_mps: float
+    v_north_mps: float
+    covariance: np.ndarray
+
+    @property
+    def speed_mps(self) -> float:
+        return math.hypot(self.v_east_mps, self.v_north_mps)
+
+    @property
+    def course_rad(self) -> float:
+        return math.atan2(self.v_north_mps, self.v_east_mps)
+
+
+class _LineFit:
+    """Running least-squares fit of ``p(t) = p₀ + v (t − t_ref)`` in east and north."""
+
+    def __init__(self, t_ref: float) -> None:
+        self.t_ref = t_ref
+        self.n = 0
+        self.st = self.stt = 0.0
+        self.se = self.sn = self.ste = self.stn = self.see = self.snn = 0.0
+        self.t_first = self.t_last = math.nan
+
+    def add(self, t: float, e: float, n: float) -> None:
+        x = t - self.t_ref
+        if self.n == 0:
+            self.t_first = t
+        self.t_last = t
+        self.n += 1
+        self.st += x
+        self.stt += x * x
+        self.se += e
+        self.sn += n
+        self.ste += x * e
+        self.stn += x * n
+        self.see += e * e
+        self.snn += n * n
+
+    def solve(self) -> tuple[float, float, float, float]:
+        """``(v_east, v_north, Σ(t−t̄)², rms residual)``; NaNs if degenerate."""
+        if self.n < 2:
+            return math.nan, math.nan, 0.0, math.nan
+        sxx = self.stt - self.st * self.st / self.n
+        if not sxx > 0.0:
+            return math.nan, math.nan, 0.0, math.nan
+        sxe = self.ste - self.st * self.se / self.n
+        sxn = self.stn - self.st * self.sn / self.n
+        ve, vn = sxe / sxx, sxn / sxx
+        see = self.see - self.se * self.se / self.n - ve * sxe
+        snn = self.snn - self.sn * self.sn / self.n - vn * sxn
+        dof = max(2 * self.n - 4, 1)
+        rms = math.sqrt(max(see + snn, 0.0) / dof)
+        return ve, vn, sxx, rms
+
+
+class CourseEvidence:
+    """Turns a stream of GPS fixes into per-decision-step :class:`StepEvidence` (see module doc).
+
+    Per fix call :meth:`add_fix`; at each decision call :meth:`finish_step` for the step that ends
+    (if one is open), then :meth:`start_step` with the course and speed commanded for the next one.
+    :meth:`estimate` gives the filtered position and velocity at any time.
+    """
+
+    def __init__(self, config: EvidenceConfig | None = None) -> None:
+        self.config = config or EvidenceConfig()
+        c = self.config
+        for name in ("gps_sigma_m", "gps_rate_hz", "deviation_sigma_rad", "clip_rad", "max_speed_mps"):
+            v = getattr(c, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"EvidenceConfig.{name} must be > 0, got {v}")
+        self._kf: KalmanFilter | None = None
+        self._kf_t = math.nan
+        self._last_fix: tuple[float, float, float] | None = None
+        self._rejected_in_row = 0
+        self._step_open = False
+        self._step_t0 = math.nan
+        self._fit_from = math.nan
+        self._cmd_course = math.nan
+        self._cmd_speed = math.nan
+        self._prev_cmd_course: float | None = None
+        self._fit: _LineFit | None = None
+        self.fixes_accepted = 0
+        self.fixes_rejected = 0
+
+    # -- track filter -------------------------------------------------------------------------
+    def _kf_init(self, t: float, e: float, n: float) -> None:
+        c = self.config
+        kf = KalmanFilter(dim_x=4, dim_z=2)  # state order: e, ve, n, vn (filterpy block layout)
+        kf.x = np.array([e, 0.0, n, 0.0])
+        kf.P = np.diag([c.gps_sigma_m**2, c.max_speed_mps**2, c.gps_sigma_m**2, c.max_speed_mps**2])
+        kf.H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+        kf.R = np.eye(2) * c.gps_sigma_m**2
+        self._kf = kf
+        self._kf_t = t
+        self._kf_dt = math.nan
+
+    def _kf_predict(self, t: float) -> None:
+        assert self._kf is not None
+        dt = t - self._kf_t
+        if dt <= 0.0:
+            return
+        kf = self._kf
+        if not abs(dt - self._kf_dt) <= 1e-9 * dt:  # rebuild F, Q only when the fix interval changes
+            kf.F = np.array([[1.0, dt, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]])
+            kf.Q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_sigma_mps2**2, block_size=2)
+            self._kf_dt = dt
+        kf.predict()
+        self._kf_t = t
+
+    def estimate(self, t_s: float | None = None) -> TrackEstimate | None:
+        """Filtered position/velocity, predicted to ``t_s`` if given (no state change); None before a fix."""
+        if self._kf is None:
+            return None
+        x, p = self._kf.x, self._kf.P
+        t = self._kf_t
+        if t_s is not None and t_s > t:
+            dt = t_s - t
+            f = np.array([[1.0, dt, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]])
+            q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_sigma_mps2**2, block_size=2)
+            x, p, t = f @ x, f @ p @ f.T + q, t_s
+        cov = p[np.ix_([0, 2, 1, 3], [0, 2, 1, 3])]  # reorder to e, n, ve, vn
+        return TrackEstimate(float(t), float(x[0]), float(x[2]), float(x[1]), float(x[3]), cov.copy())
+
+    # -- fixes --------------------------------------------------------------------------------
+    def add_fix(self, t_s: float, east_m: float, north_m: float) -> FixResult:
+        """Feed one GPS fix (time s, ENU m). Rejects NaN/inf, time going backwards and impossible jumps."""
+        c = self.config
+        if not (math.isfinite(t_s) and math.isfinite(east_m) and math.isfinite(north_m)):
+            return self._reject("nan")
+        if self._last_fix is not None:
+            t0, e0, n0 = self._last_fix
+            dt = t_s - t0
+            if dt <= 0.0:
+                return self._reject(f"time went backwards or repeated ({t_s:.3f} s after {t0:.3f} s)")
+            dist = math.hypot(east_m - e0, north_m - n0)
+            limit = c.max_speed_mps * dt + c.jump_sigmas * c.gps_sigma_m * math.sqrt(2.0)
+            if dist > limit and self._rejected_in_row < c.reacquire_after:
+                return self._reject(f"jump of {dist:.1f} m in {dt:.2f} s exceeds {limit:.1f} m")
+            if dist > limit:  # the old position was the outlier, or the vehicle was relocated: restart
+                self._kf = None
+                if self._fit is not None:
+                    self._fit = _LineFit(self._step_t0)
+        self._rejected_in_row = 0
+        self._last_fix = (t_s, east_m, north_m)
+        self.fixes_accepted += 1
+        if self._kf is None:
+            self._kf_init(t_s, east_m, north_m)
+        else:
+            self._kf_predict(t_s)
+            self._kf.update(np.array([east_m, north_m]))
+        if self._step_open and self._fit is not None and t_s >= self._fit_from:
+            self._fit.add(t_s, east_m, north_m)
+        return FixResult(True)
+
+    def _reject(self, reason: str) -> FixResult:
+        self._rejected_in_row += 1
+        self.fixes_rejected += 1
+        return FixResult(False, reason)
+
+    # -- steps --------------------------------------------------------------------------------
+    def settle_time_s(self, commanded_course_rad: float) -> float:
+        """Seconds of turn transient left out of the fit after commanding ``commanded_course_rad``."""
+        prev = self._prev_cmd_course
+        if prev is None:
+            est = self.estimate()
+            if est is None or est.speed_mps < self.config.min_speed_mps:
+                return self.config.settle_margin_s
+            prev = est.course_rad
+        turn = abs(wrap_angle(commanded_course_rad - prev))
+        return turn / self.config.yaw_rate_max_rad_s + self.config.settle_margin_s
+
+    def start_step(self, t_s: float, commanded_course_rad: float, commanded_speed_mps: float) -> None:
+        """Open a decision step at ``t_s`` with the course (rad, ENU) and speed (m/s) held during it."""
+        if not (math.isfinite(t_s) and math.isfinite(commanded_course_rad) and math.isfinite(commanded_speed_mps)):
+            raise ValueError(
+                f"start_step needs finite values, got t_s={t_s}, course={commanded_course_rad}, "
+                f"speed={commanded_speed_mps}"
+            )
+        self._fit_from = t_s + self.settle_time_s(commanded_course_rad)
+        self._step_open = True
+        self._step_t0 = t_s
+        self._cmd_course = commanded_course_rad
+        self._cmd_speed = commanded_speed_mps
+        self._prev_cmd_course = commanded_course_rad
+        self._fit = _LineFit(t_s)
+
+    def finish_step(self, t_s: float) -> StepEvidence:
+        """Close the open step at ``t_s`` and return its evidence."""
+        if not self._step_open or self._fit is None:
+            raise RuntimeError("finish_step called without an open step (call start_step first)")
+        c = self.config
+        fit = self._fit
+        self._step_open = False
+        self._fit = None
+        base = dict(t_s=self._step_t0, commanded_course_rad=self._cmd_course, n_fixes=fit.n)
+
+        def unusable(reason: str, **extra: float) -> StepEvidence:
+            return StepEvidence(
+                likelihood=np.ones(2), z=0.5, residual_rad=math.nan, sigma_rad=math.nan, usable=False,
+                reason=reason, **base, **extra,
+            )  # fmt: skip
+
+        if self._cmd_speed < c.min_speed_mps:
+            return unusable(f"commanded speed {self._cmd_speed:.2f} m/s below {c.min_speed_mps:.2f} m/s")
+        if fit.n < c.min_fixes:
+            return unusable(f"{fit.n} fixes after the turn transient, need {c.min_fixes}")
+        ve, vn, sxx, rms = fit.solve()
+        span = fit.t_last - fit.t_first
+        if not (math.isfinite(ve) and math.isfinite(vn) and sxx > 0.0):
+            return unusable("degenerate fit (no time spread or non-finite)", fit_span_s=span)
+        speed = math.hypot(ve, vn)
+        sigma_v = c.gps_sigma_m / math.sqrt(sxx)
+        if speed < max(c.min_speed_mps, c.min_speed_snr * sigma_v):
+            return unusable(
+                f"fitted speed {speed:.3f} m/s too low for the GPS noise (velocity std {sigma_v:.3f} m/s)",
+                speed_mps=speed, fit_span_s=span, fit_rms_m=rms,
+            )  # fmt: skip
+        course = math.atan2(vn, ve)
+        sigma_chi = math.hypot(sigma_v / speed, c.course_noise_rad)
+        residual = wrap_angle(course - self._cmd_course)
+        if abs(residual) > c.clip_rad + c.outlier_sigmas * sigma_chi:
+            return unusable(
+                f"residual {math.degrees(residual):.1f} deg beyond the clip + {c.outlier_sigmas:g} sigma "
+                f"({math.degrees(c.clip_rad + c.outlier_sigmas * sigma_chi):.1f} deg)",
+                speed_mps=speed, fit_span_s=span, fit_rms_m=rms, course_rad=course,
+            )  # fmt: skip
+        l_nom, l_dev = course_likelihoods(residual, sigma_chi, c.deviation_sigma_rad, c.clip_rad, c.deviation_kind)
+        total = l_nom + l_dev
+        if not (math.isfinite(total) and total > 0.0):
+            return unusable("likelihoods not finite", speed_mps=speed, fit_span_s=span, fit_rms_m=rms)
+        return StepEvidence(
+            likelihood=np.array([l_nom, l_dev]),
+            z=l_nom / total,
+            residual_rad=residual,
+            sigma_rad=sigma_chi,
+            usable=True,
+            course_rad=course,
+            speed_mps=speed,
+            fit_span_s=span,
+            fit_rms_m=rms,
+            **base,
+        )
