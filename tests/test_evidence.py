@@ -79,7 +79,7 @@ def test_deviation_likelihood_matches_quadrature(kind: str, delta_deg: float) ->
 def test_likelihoods_are_densities_in_the_residual(s: float, sd: float, c: float, kind: str) -> None:
     lim = c + 12 * s
     for which in (0, 1):
-        total, _ = quad(lambda d: course_likelihoods(d, s, sd, c, kind)[which], -lim, lim, limit=200,
+        total, _ = quad(lambda d, w=which: course_likelihoods(d, s, sd, c, kind)[w], -lim, lim, limit=200,
                         points=[-c, 0.0, c])
         assert total == pytest.approx(1.0, abs=1e-6)
 
