@@ -283,8 +283,8 @@ def test_heartbeat_and_resend_on_injected_clock():
         v.poll()
     heartbeats = [t for t, mid in sent if mid == 0]
     setpoints = [t for t, mid in sent if mid == 84]
-    # one at start, one at once when the vehicle appears, then 1 Hz
-    assert heartbeats == pytest.approx([0.0, 0.0, 1.0, 2.0])
+    # at once when the vehicle appears, then 1 Hz
+    assert heartbeats == pytest.approx([0.0, 1.0, 2.0])
     assert len(setpoints) == 13  # initial + every 0.2 s
     now["t"] = 3.2
     v.poll()
@@ -315,3 +315,19 @@ def test_bad_vehicle_parameters_are_named():
         Vehicle(link, setpoint_period_s=0)
     with pytest.raises(codec.CodecError, match="speed_mps"):
         Setpoint(0.0, math.nan)
+
+
+def test_backlog_after_a_stall_is_not_a_link_loss():
+    now = {"t": 0.0}
+    link = offline_link()
+    v = Vehicle(link, clock=lambda: now["t"], link_timeout_s=3.0)
+    from tvpomdp_hil.mav.dialect import new_parser
+
+    packer = new_parser(1, 1)
+    hb = codec.vehicle_heartbeat(custom_mode=15, base_mode=137)
+    link.feed(bytes(hb.pack(packer)), queue=True)
+    v.poll()
+    now["t"] = 4.0  # the loop stalled for 4 s; heartbeats queued meanwhile
+    link.feed(bytes(hb.pack(packer)), queue=True)
+    v.poll()
+    assert v.link_ok and EventKind.LINK_LOST not in kinds(v.drain_events())

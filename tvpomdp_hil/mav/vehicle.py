@@ -244,12 +244,17 @@ class Vehicle:
         return [st for t, st in self._statustexts if t >= since_s]
 
     def _pump_once(self, timeout_s: float) -> None:
-        self._service_timers()
-        messages = self.link.recv_all(timeout_s)
+        # Read what is already queued before judging the link, so a stalled loop that finds a
+        # backlog of heartbeats does not report a spurious loss; then wait for more if asked.
+        messages = self.link.recv_all(0.0)
         for msg in messages:
             self._handle(msg)
-        if messages:
-            self._service_timers()
+        self._service_timers()
+        if messages or timeout_s <= 0:
+            return
+        for msg in self.link.recv_all(timeout_s):
+            self._handle(msg)
+        self._service_timers()
 
     def _service_timers(self) -> None:
         now = self.clock()
