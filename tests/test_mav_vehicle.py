@@ -69,11 +69,14 @@ def test_set_mode_arm_guided_setpoints_and_takeover(rover):
     state = v.set_mode("GUIDED")
     assert state.mode == "GUIDED" and state.base_mode & codec.MODE_FLAG_GUIDED_ENABLED
     assert v.arm().armed
+    sent_at = []
+    v.link.add_tap(lambda f: f.direction == "out" and f.msg_id == 84 and sent_at.append(f.monotonic_ns / 1e9))
     v.start_guided(Setpoint(math.radians(90), 1.0))
     assert v.commanding and v.can_command
     pump_for(v, 1.0)
-    n = len(peer.log.setpoints)
-    assert n >= 5, f"only {n} setpoints in 1 s (need >= 5 Hz re-send)"
+    gaps = [b - a for a, b in zip(sent_at, sent_at[1:], strict=False)]
+    assert len(sent_at) >= 5 and max(gaps) < 0.3, f"re-send gaps {gaps} (need >= 5 Hz)"
+    assert len(peer.log.setpoints) >= len(sent_at) - 2  # they arrive
     sp = peer.log.setpoints[-1]
     assert sp.type_mask == codec.MASK_VEL_ONLY and sp.vy == pytest.approx(1.0, abs=1e-5)
     assert GUIDED_TIMEOUT_TEXT not in [s.text for s in v.recent_statustexts()]
@@ -331,3 +334,41 @@ def test_backlog_after_a_stall_is_not_a_link_loss():
     link.feed(bytes(hb.pack(packer)), queue=True)
     v.poll()
     assert v.link_ok and EventKind.LINK_LOST not in kinds(v.drain_events())
+
+
+def test_session_logged_to_mcap_and_replayable(rover, tmp_path):
+    """The two edges together: every frame and event of a short session lands in the log."""
+    from tvpomdp_hil.mav.dialect import new_parser
+    from tvpomdp_hil.mcaplog import LogReader, LogWriter, location_fix_from, log_entry, topics
+
+    v, peer = rover
+    path = tmp_path / "session.mcap"
+    with LogWriter(path, metadata={"url": v.link.url}) as log:
+        tap = log.mavlink_tap()
+        v.link.add_tap(tap)
+        v.set_mode("GUIDED")
+        v.arm()
+        v.start_guided(Setpoint(0.0, 1.0))
+        end = time.monotonic() + 1.1  # long enough for one of our 1 Hz heartbeats
+        fixes = 0
+        while time.monotonic() < end:
+            for r in v.pump(0.02):
+                if isinstance(r.item, codec.Fix):
+                    t = int(r.t_s * 1e9)
+                    log.write(topics.FIX, location_fix_from(r.item, t), t)
+                    fixes += 1
+        for e in v.drain_events():
+            t = int(e.t_s * 1e9)
+            log.write(topics.EVENT, log_entry(t, e.message, kind=str(e.kind), data=e.data), t)
+        v.link.remove_tap(tap)
+        frames_in, frames_out = v.link.stats.frames_in, v.link.stats.frames_out
+    reader = LogReader(path)
+    records = reader.read_all()
+    by_topic = reader.report.per_topic
+    assert by_topic[topics.FIX] == fixes > 0
+    assert 0 < by_topic[topics.MAVLINK_IN] <= frames_in and 0 < by_topic[topics.MAVLINK_OUT] <= frames_out
+    parser = new_parser()
+    out_types = {parser.parse_buffer(r.data)[0].get_type() for r in records if r.topic == topics.MAVLINK_OUT}
+    assert {"HEARTBEAT", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= out_types
+    kinds_logged = [r.data["kind"] for r in records if r.topic == topics.EVENT]
+    assert "commanding_started" in kinds_logged and "armed" in kinds_logged
