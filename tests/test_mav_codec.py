@@ -54,7 +54,7 @@ def test_heading_speed_velocity_target(heading, speed):
     assert math.hypot(msg.vx, msg.vy) == pytest.approx(speed, abs=1e-5)
     if speed > 0.01:
         assert codec.wrap_pi(math.atan2(msg.vy, msg.vx) - heading) == pytest.approx(0.0, abs=1e-4)
-    with_yaw = roundtrip(codec.heading_speed_local_ned(heading, speed, target_system=1))
+    with_yaw = roundtrip(codec.heading_speed_local_ned(heading, speed, target_system=1, with_yaw=True))
     assert with_yaw.type_mask == 2535
     assert codec.wrap_pi(with_yaw.yaw - heading) == pytest.approx(0.0, abs=1e-5)
 

@@ -523,12 +523,14 @@ def heading_speed_local_ned(
     target_system: int,
     target_component: int = 1,
     time_boot_ms: int = 0,
-    with_yaw: bool = True,
+    with_yaw: bool = False,
 ) -> Any:
     """ArduPilot GUIDED heading-and-speed as a SET_POSITION_TARGET_LOCAL_NED velocity target.
 
     Velocity is NED (``vx`` north, ``vy`` east); ACC_IGNORE is always set (4.7 drops the target
-    otherwise). ``with_yaw`` gives mask 2535 (yaw overrides the velocity direction), else 3559.
+    otherwise). Default mask 3559 (velocity only): Rover drives forward along the vector, speed
+    clamped to WP_SPEED. ``with_yaw=True`` gives mask 2535 (yaw overrides the direction) — but then
+    Rover *reverses* whenever ``vx < 0``, i.e. for any southward heading; use it only if you mean that.
     """
     _check_finite(heading_rad=heading_rad, speed_mps=speed_mps)
     return mavlink.MAVLink_set_position_target_local_ned_message(
