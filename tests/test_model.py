@@ -169,6 +169,17 @@ def test_gps_likelihood_matches_dense_cell_mass() -> None:
     np.testing.assert_allclose(dense / dense.sum(), brute / brute.sum(), atol=1e-5)
 
 
+def _crossing_share(su: float, du: float, uw: float, cell: float) -> float:
+    """Brute force of the crossing rule: the share of the landing mass whose row is at/past the station."""
+    fl = math.floor(du / cell)
+    f = du / cell - fl
+    if su < uw <= su + fl * cell + 1e-9:
+        return 1.0
+    if su < uw and su + fl * cell < uw <= su + (fl + 1) * cell:
+        return f
+    return 0.0
+
+
 def _seg_dist(p, a, b) -> float:
     ab = b - a
     L2 = float(ab @ ab)
@@ -202,8 +213,9 @@ def test_waypoint_crossing_rewards_match_brute_force(seed: int, r: float) -> Non
             for k in range(K):
                 e = s + disp[k]
                 for w in range(len(wps)):
-                    if s[0] < wps[w, 0] <= e[0] and _seg_dist(wps[w], s, e) <= r:
-                        want[act[k], i, j] += wt[k] * vals[w]
+                    share = _crossing_share(s[0], disp[k, 0], wps[w, 0], g.cell_m)
+                    if share > 0 and _seg_dist(wps[w], s, e) <= r:
+                        want[act[k], i, j] += wt[k] * share * vals[w]
     # boundaries at exactly r can flip by round-off; compare with a tiny tolerance on the count of cells
     bad = ~np.isclose(got, want, atol=1e-9)
     assert bad.sum() <= 2, (np.argwhere(bad), got[bad], want[bad])

@@ -162,6 +162,17 @@ def _tiny_problem():
     return p, m
 
 
+def _crossing_share(su: float, du: float, uw: float, cell: float) -> float:
+    """Brute force of the crossing rule: the share of the landing mass whose row is at/past the station."""
+    fl = math.floor(du / cell)
+    f = du / cell - fl
+    if su < uw <= su + fl * cell + 1e-9:
+        return 1.0
+    if su < uw and su + fl * cell < uw <= su + (fl + 1) * cell:
+        return f
+    return 0.0
+
+
 def _seg_dist(q, a, b) -> float:
     ab = b - a
     L2 = float(ab @ ab)
@@ -173,7 +184,7 @@ def _seg_dist(q, a, b) -> float:
 @pytest.mark.parametrize("T_hat", [1.0, 0.6])
 def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
     p, m = _tiny_problem()
-    pl = MPSEPlanner(deep_speeds=9, n_quad=5, n_reward_quad=3, extrapolate=False)
+    pl = MPSEPlanner(deep_speeds=9, deeper_speeds=9, n_quad=5, n_reward_quad=3, extrapolate=False)
     pl.reset(m, p)
     tm = pl.tm
     progress = MissionProgress(next_index=1)
@@ -203,8 +214,9 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
         e = s + L * np.array([math.cos(course), math.sin(course)])
         tot = 0.0
         for w in range(len(wps)):
-            if s[0] < wps[w, 0] <= e[0] and _seg_dist(wps[w], s, e) <= r:
-                tot += vals[w]
+            share = _crossing_share(s[0], e[0] - s[0], wps[w, 0], g.cell_m)
+            if share > 0 and _seg_dist(wps[w], s, e) <= r:
+                tot += share * vals[w]
         return tot
 
     memo: dict = {}

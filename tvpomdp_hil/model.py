@@ -483,45 +483,62 @@ def waypoint_crossing_rewards(
 
     An outcome ``k`` (displacement ``displacements[k]`` (m, frame), belonging to action
     ``outcome_action[k]`` with probability ``outcome_weight[k]``) started at a cell centre earns
-    ``waypoint_values[w]`` when its straight segment *crosses the station* of waypoint ``w`` forward
-    (``u`` goes from below ``u_w`` to at or above it) and passes within ``radius_m`` of it. A
-    waypoint is credited once along any path whose ``u`` never decreases — which the actions'
-    ``|course offset| ≤ 90°`` make (nearly) true — so the credit needs no memory in the state.
-    ``u_rows`` are the rows (indices into ``grid``) to evaluate. Cost is linear in the number of
+    ``waypoint_values[w]`` when it *crosses the station* ``u_w`` of waypoint ``w`` forward and its
+    straight segment passes within ``radius_m`` of the waypoint. "Crosses" is judged on the cells
+    the move lands in, so that it telescopes on the grid: the kernel splits the end point between
+    the rows below and above it (weights ``1−f``, ``f``), and the crossing counts for the part of
+    the mass whose row centre is at or past ``u_w`` while the start row's is before it. Along any
+    path whose row never decreases — which course offsets within ±90° make (nearly) true — each
+    waypoint is then paid at most once, so the credit needs no memory in the state.
+    ``u_rows`` (sorted) are the rows of ``grid`` to evaluate. Cost is linear in the number of
     (outcome, row, waypoint) crossings: each adds to a contiguous run of cells in ``v``.
     """
     rows = np.asarray(u_rows, dtype=np.int64)
     nr, nc = rows.size, grid.n_cross
-    out = np.zeros((n_actions, nr, nc + 1))
     wps = np.asarray(waypoints_uv, dtype=float).reshape(-1, 2)
     if wps.size == 0 or rows.size == 0 or len(displacements) == 0:
-        return out[..., :nc]
+        return np.zeros((n_actions, nr, nc))
     uc = grid.u_centres[rows]
+    if np.any(np.diff(uc) < 0):
+        raise ValueError("u_rows must be sorted")
     du = displacements[:, 0]
-    x = wps[None, None, :, 0] - uc[None, :, None]  # (1, R, W)  waypoint u relative to the start
-    cross = (x > 0) & (x <= du[:, None, None])  # (K, R, W)
-    k, r, w = np.nonzero(cross)
-    if k.size == 0:
-        return out[..., :nc]
-    lo, hi = _capsule_interval(x[0, r, w], du[k], displacements[k, 1], radius_m)
+    c = grid.cell_m
+    e = du / c
+    fl = np.floor(e)
+    frac = e - fl
+    # rows whose move can cross each station: u_w - (fl+1) c <= u_row < u_w (u_row sorted)
+    r_lo = np.searchsorted(uc, wps[None, :, 0] - ((fl + 1.0) * c)[:, None], side="left")  # (K, W)
+    r_hi = np.searchsorted(uc, wps[None, :, 0], side="left")
+    counts = np.maximum(r_hi - r_lo, 0).ravel()
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros((n_actions, nr, nc))
+    pair = np.repeat(np.arange(counts.size), counts)
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    r = r_lo.ravel()[pair] + (np.arange(total) - first)
+    k, w = np.divmod(pair, wps.shape[0])
+    x = wps[w, 0] - uc[r]
+    # all of the mass lands at or past the station, or only the part split to the upper row
+    share = np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k])
+    lo, hi = _capsule_interval(x, du[k], displacements[k, 1], radius_m)
     # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
     vw = wps[w, 1]
-    c = grid.cell_m
     j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
     j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
     j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
     j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
-    ok = (j_lo <= j_hi) & (lo <= hi)
+    ok = (j_lo <= j_hi) & (lo <= hi) & (share > 0.0)
     if not np.any(ok):
-        return out[..., :nc]
+        return np.zeros((n_actions, nr, nc))
     a = outcome_action[k[ok]]
-    val = outcome_weight[k[ok]] * waypoint_values[w[ok]]
+    val = outcome_weight[k[ok]] * share[ok] * waypoint_values[w[ok]]
     base = (a * nr + r[ok]) * (nc + 1)
     n = n_actions * nr * (nc + 1)
     diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(
         base + j_hi[ok] + 1, weights=val, minlength=n
     )
-    out = np.cumsum(diff.reshape(n_actions, nr, nc + 1), axis=-1)
+    # every run closes inside its own row block, so one flat running sum fills them all
+    out = np.cumsum(diff).reshape(n_actions, nr, nc + 1)
     return out[..., :nc]
 
 

@@ -36,7 +36,10 @@ def _deep_action_set(profile: VehicleProfile, n_speeds: int) -> np.ndarray:
     if moving.size == 0 or n_speeds >= speeds.size:
         keep_speeds = speeds
     else:
-        picks = np.linspace(moving.size - 1, 0, max(1, min(n_speeds, moving.size))).round().astype(int)
+        k = max(1, min(n_speeds, moving.size))
+        picks = (
+            np.linspace(moving.size - 1, 0, k + 1)[:k].round().astype(int)
+        )  # the fastest, then evenly down
         keep_speeds = moving[np.unique(picks)]
         if speeds[0] == 0.0 and n_speeds > keep_speeds.size:
             keep_speeds = np.concatenate([[0.0], keep_speeds])
@@ -111,7 +114,8 @@ class MPSEPlanner:
     ``horizon_steps``, ``discount``, ``delta_max`` (bound on ``|T_{k+1} − T_k|`` used to extrapolate
     ``T̂`` over the horizon), ``extrapolate`` (``False``: hold ``T̂``), ``extent_m`` (side of the
     planning window, m), ``along_fraction`` (where the vehicle sits along the window, 0 = back
-    edge), ``deep_speeds`` (speed levels kept below the root; every course is kept),
+    edge), ``deep_speeds`` (speed levels kept one step below the root; every course is kept),
+    ``deeper_speeds`` (speed levels kept further down),
     ``n_quad`` / ``n_reward_quad`` (deviation quadrature of the kernels / of the waypoint rewards),
     ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum).
     """
@@ -129,6 +133,7 @@ class MPSEPlanner:
         along_m: float | None = None,
         along_fraction: float = 0.15,
         deep_speeds: int = 2,
+        deeper_speeds: int = 1,
         n_quad: int = 9,
         n_reward_quad: int = 5,
         support_mass: float = 0.9999,
@@ -144,6 +149,7 @@ class MPSEPlanner:
         self.extrapolate = extrapolate
         self.along_fraction = along_fraction
         self.deep_speeds = deep_speeds
+        self.deeper_speeds = deeper_speeds
         self.n_quad = n_quad
         self.n_reward_quad = n_reward_quad
         self.support_mass = support_mass
@@ -178,8 +184,18 @@ class MPSEPlanner:
         self.pw = nc + 2 * m
         self.ph = na + 2 * m
         proto = Grid(LegFrame(np.zeros(2), 0.0), 0.0, 0.0, self.cell, na, nc)
-        self._N = _stencil_operator([self.tm.nominal[a] for a in self.deep], proto, m)
-        self._D = _stencil_operator([self.tm.deviation[a] for a in self.deep], proto, m)
+        deeper = _deep_action_set(profile, min(self.deeper_speeds, self.deep_speeds))
+        self._deeper_rows = np.flatnonzero(
+            np.isin(self.deep, deeper)
+        )  # rows of the deep set kept further down
+        self._ops = {}
+        for level, sel in (("deep", np.arange(self.deep.size)), ("deeper", self._deeper_rows)):
+            acts = self.deep[sel]
+            self._ops[level] = (
+                sel,
+                _stencil_operator([self.tm.nominal[a] for a in acts], proto, m),
+                _stencil_operator([self.tm.deviation[a] for a in acts], proto, m),
+            )
         A = len(profile.actions)
         self._root_n_off, self._root_n_w = _padded_stencil_arrays(list(self.tm.nominal), self.pw)
         self._root_d_off, self._root_d_w = _padded_stencil_arrays(list(self.tm.deviation), self.pw)
@@ -337,7 +353,8 @@ class MPSEPlanner:
         values = np.where(idx == last, rw.goal, rw.waypoint).astype(float)
         done = np.zeros(pts.shape[0], bool)
         if idx.size and idx[-1] == last:
-            done = padded.centres_uv().reshape(-1, 2)[:, 0] >= uv[-1, 0] + 0.5 * c
+            # rows at or past the goal's station: the crossing rule pays the goal on entering them
+            done = padded.centres_uv().reshape(-1, 2)[:, 0] >= uv[-1, 0] - 1e-9
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
         rows = np.arange(na)
@@ -382,9 +399,10 @@ class MPSEPlanner:
         for d in range(self.horizon - 1, 0, -1):
             W = lay.step_reward + g * V
             T = float(T_seq[d])
-            A = self.deep.size
-            q = T * (lay.deep_rn + (self._N @ W).reshape(A, -1)) + (1.0 - T) * (
-                lay.deep_rd + (self._D @ W).reshape(A, -1)
+            sel, N, D = self._ops["deep" if d == 1 else "deeper"]
+            A = sel.size
+            q = T * (lay.deep_rn[sel] + (N @ W).reshape(A, -1)) + (1.0 - T) * (
+                lay.deep_rd[sel] + (D @ W).reshape(A, -1)
             )
             v_in = q.max(axis=0)
             V = lay.terminal.copy()
