@@ -169,7 +169,7 @@ class Autopilot:
 
     # ------------------------------------------------------------------ helpers
     def say(self, severity: Severity, text: str) -> None:
-        self.texts.append((int(severity), text[:50]))
+        self.texts.append((int(severity), text[:150]))
 
     def _event(self, kind: str, value: int = 0) -> None:
         self.events.append((kind, value))

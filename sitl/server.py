@@ -90,6 +90,7 @@ class SitlServer:
         self._next_ts_us = VEHICLE_TIMESYNC_US
         self._period_seq = 0
         self._stop = False
+        self._text_id = 0
         self._known_peers: set[tuple[int, tuple[str, int] | None]] = set()
         self._speedup = opts.speedup
         self._wall0 = time.monotonic()
@@ -122,7 +123,17 @@ class SitlServer:
             self.send(ch, msg)
 
     def statustext(self, severity: int, text: str) -> None:
-        self.broadcast(mavlink.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+        """STATUSTEXT; longer than 50 bytes goes out in chunks sharing an ``id`` (MAVLink 2, as ArduPilot)."""
+        raw = text.encode()[:150]
+        if len(raw) <= 50:
+            self.broadcast(mavlink.MAVLink_statustext_message(severity, raw, 0, 0))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")
+        for seq, chunk in enumerate(chunks):
+            self.broadcast(mavlink.MAVLink_statustext_message(severity, chunk, self._text_id, seq))
 
     # ================================================================== time
     def advance(self) -> None:
