@@ -174,8 +174,9 @@ def test_filter_restarts_after_a_relocation() -> None:
 def test_filtered_track_follows_the_vehicle() -> None:
     rng = np.random.default_rng(5)
     ev = CourseEvidence()
-    assert ev.estimate() is None
+    assert ev.estimate() is None and not ev.step_open
     ev.start_step(0.0, 30 * DEG, 2.0)
+    assert ev.step_open
     _drive(ev, rng, 0.0, 20.0, 2.0, 30 * DEG)
     est = ev.estimate()
     assert est is not None

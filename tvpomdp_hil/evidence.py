@@ -12,14 +12,18 @@ The evidence of a step
        ``Q`` from a white-acceleration model). It gives the controller its filtered position and
        velocity, and it gates fixes (NaN, time going backwards, a jump no vehicle of this top speed
        could make). Its velocity is *not* used as the evidence: to follow speed changes and turns it
-       must forget, and a filter that forgets resolves the course several times worse than a fit of
-       the whole step (measured, see the report in ``rollout``).
+       must forget, and a filter that forgets resolves the course worse than a fit of the whole
+       step. Measured on straight runs: USV 2.5 m/s, 10 s, acceleration noise 0.5 m/s²: 2.7° from
+       the filter against 1.25° from the step fit; rover 0.22 m/s, 30 s: 5.3° even at 0.05 m/s²
+       (which cannot follow a turn) against 2.6°. A filter with less forgetting reaches below the
+       step fit only by carrying the previous step's course into this one, which mixes outcomes.
     2. *Step fit.* The course over ground ``χ`` of the step is the direction of a least-squares
        straight-line fit ``p(t) = p₀ + v t`` of the step's accepted fixes (running sums, O(1) per
        fix). Fixes of the turn transient are left out: the autopilot slews its heading at most at
        ``yaw_rate_max``, so after a course change of ``Δ`` the first ``|Δ|/yaw_rate_max + margin``
-       seconds describe the turn, not the new course. Speed changes (thrust lag) move the fixes
-       along the line only and do not bias the direction. With fixes of white noise ``σ`` at times
+       seconds describe the turn, not the new course (with course offsets of up to ±90° and the
+       transient kept in, the normalised residuals of the USV have a spread of 5 instead of 1).
+       Speed changes (thrust lag) move the fixes along the line only and do not bias the direction. With fixes of white noise ``σ`` at times
        ``t_k``, ``var(v_e) = var(v_n) = σ_v² = σ² / Σ(t_k − t̄)²``; the cross-track part of that error
        turns the course, so ``σ_χ = sqrt((σ_v/|v|)² + σ_c²)`` (``σ_c`` an optional course-keeping
        noise of the autopilot, 0 in the pure model). For ``n`` fixes evenly over ``L`` seconds,
@@ -32,14 +36,40 @@ The evidence of a step
        ``τ² = σ_χ²σ_d²/(σ_χ²+σ_d²)``; each clip mass adds ``Φ(−c/σ_d)·N(δ; ±c, σ_χ²)``.
     5. *Observation.* ``z = ℓ_nom/(ℓ_nom + ℓ_dev)``, the nominal-evidence score in ``[0, 1]``: the
        posterior probability that the step was nominal under an even prior. The posterior under a
-       prior ``T`` is ``T ℓ_nom / (T ℓ_nom + (1−T) ℓ_dev)``; estimators take the pair ``ℓ`` (the
-       EM-style expected count of nominal outcomes) and MPSE scores the series of ``z``.
+       prior ``T`` is ``T ℓ_nom / (T ℓ_nom + (1−T) ℓ_dev)`` (:func:`nominal_posterior`; on rollouts
+       it is calibrated: its mean in each bin matches the nominal frequency). The estimators take
+       the pair ``ℓ`` and turn it into expected outcome counts under their current estimate (the
+       EM step); MPSE's autocorrelation and deviation scores use the series of ``z``.
 
 A step carries no evidence (``usable = False``, the estimators skip it) when it has too few fixes
 after the transient, when the commanded or fitted speed is too low for the noise (a USV at zero
 thrust), when the fit is not finite, or when the residual lies beyond ``clip + outlier_sigmas·σ_χ``
 (impossible under both hypotheses: the model does not describe that step, so it must not count as a
 deviation); ``reason`` says which.
+
+Assumptions, and what to change when they fail
+    The course commanded at the start of a step is held for the whole step (an action of the
+    TV-POMDP); a controller that re-plans the course mid-step must close the step and open a new
+    one. GPS errors are taken as white; a real receiver's errors are correlated over seconds, which
+    makes ``σ_χ`` optimistic: set ``course_noise_rad`` (and, for the track filter, ``gps_sigma_m``)
+    from a recorded static log. The receiver's Doppler velocity is not used (the SITL's is as noisy
+    as differencing fixes 1 s apart). The residual is counter-clockwise positive (ENU); the SITL's
+    ``TRUE_DEV`` is clockwise positive, so ``δ ≈ −TRUE_DEV``.
+
+In the controller loop::
+
+    ev = CourseEvidence(EvidenceConfig.from_profile(profile))
+    # per fix (t_s since arming, ENU metres):
+    r = ev.add_fix(t_s, east_m, north_m)
+    if not r.accepted:
+        log_rejected_fix(t_s, r.reason)
+    track = ev.estimate(t_s)                 # filtered position/velocity for belief and guidance
+    # per decision, at t_s:
+    if ev.step_open:
+        se = ev.finish_step(t_s)
+        if se.usable:
+            t_hat = estimator.update(se.t_s, se.likelihood, se.z)[0]
+    ev.start_step(t_s, commanded_course_rad, commanded_speed_mps)
 
 Pure: time and fixes are arguments, no clocks, no I/O.
 """
@@ -367,6 +397,11 @@ class CourseEvidence:
         return FixResult(False, reason)
 
     # -- steps --------------------------------------------------------------------------------
+    @property
+    def step_open(self) -> bool:
+        """True between :meth:`start_step` and :meth:`finish_step`."""
+        return self._step_open
+
     def settle_time_s(self, commanded_course_rad: float) -> float:
         """Seconds of turn transient left out of the fit after commanding ``commanded_course_rad``."""
         prev = self._prev_cmd_course
