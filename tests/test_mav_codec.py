@@ -139,3 +139,5 @@ def test_misc_decoders():
     assert home.alt_m == pytest.approx(584.0)
     assert codec.decode(roundtrip(mavlink.MAVLink_vfr_hud_message(0, 0, 0, 0, 0, 0))) is None
     assert codec.enum_name("MAV_RESULT", 999) == "999"
+    ts = codec.decode(roundtrip(codec.timesync_request(77)))
+    assert ts == codec.TimeSync(0, 77) and ts.is_request

@@ -372,3 +372,10 @@ def test_session_logged_to_mcap_and_replayable(rover, tmp_path):
     assert {"HEARTBEAT", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= out_types
     kinds_logged = [r.data["kind"] for r in records if r.topic == topics.EVENT]
     assert "commanding_started" in kinds_logged and "armed" in kinds_logged
+
+
+def test_timesync_step_returns_vehicle_time(rover):
+    v, _ = rover
+    t1 = v.step()
+    t2 = v.step()
+    assert 0 < t1 <= t2 and v.sim_time_ns == t2

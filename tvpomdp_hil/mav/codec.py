@@ -308,9 +308,21 @@ class NamedValue:
     value: float
 
 
+@dataclass(frozen=True, slots=True)
+class TimeSync:
+    """TIMESYNC: a request has ``tc1 == 0``; a reply carries the responder's time in ``tc1`` (ns)."""
+
+    tc1: int
+    ts1: int
+
+    @property
+    def is_request(self) -> bool:
+        return self.tc1 == 0
+
+
 Telemetry = (
     Fix | GlobalPosition | Attitude | VehicleState | StatusText | CommandAck | SystemTime | HomePosition
-    | SimState | NamedValue
+    | SimState | NamedValue | TimeSync
 )
 
 
@@ -469,7 +481,12 @@ def decode_named_value(msg: Any) -> NamedValue:
     return NamedValue(int(msg.time_boot_ms), _text(msg.name), float(msg.value))
 
 
+def decode_timesync(msg: Any) -> TimeSync:
+    return TimeSync(int(msg.tc1), int(msg.ts1))
+
+
 _DECODERS = {
+    "TIMESYNC": decode_timesync,
     "HEARTBEAT": decode_heartbeat,
     "GLOBAL_POSITION_INT": decode_global_position,
     "ATTITUDE": decode_attitude,
@@ -731,6 +748,11 @@ def encode_fix(fix: Fix) -> Any:
         hdg_acc=0,
         yaw=0,
     )
+
+
+def timesync_request(ts1: int) -> Any:
+    """TIMESYNC request (tc1 = 0); the bundled SITL's lockstep advances one frame per request."""
+    return mavlink.MAVLink_timesync_message(0, int(ts1))
 
 
 def encode_statustext(severity: int, text: str) -> Any:

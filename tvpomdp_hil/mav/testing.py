@@ -231,6 +231,9 @@ class ScriptedAutopilot:
             self._on_command(msg)
         elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"):
             self._on_target(msg)
+        elif kind == "TIMESYNC" and msg.tc1 == 0:
+            boot_ns = int((time.monotonic() - self._boot) * 1e9)
+            self._send(mavlink.MAVLink_timesync_message(max(1, boot_ns), msg.ts1))
 
     def _run(self) -> None:
         end = time.monotonic() + self.max_lifetime_s

@@ -146,6 +146,7 @@ class Vehicle:
         statustext_grace_s: float = 0.3,
         ardupilot_setpoint: ArduPilotSetpointForm = ArduPilotSetpointForm.VELOCITY,
         wp_speed_mps: float = 5.0,
+        lockstep: bool = False,
         inbox_size: int = 100_000,
     ) -> None:
         if gcs_type not in (codec.MAV_TYPE_GCS, codec.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -155,7 +156,10 @@ class Vehicle:
             if not value > 0:
                 raise VehicleError(f"{name}: must be > 0, got {value!r}")
         self.link = link
-        self.clock = clock
+        self.lockstep = lockstep
+        self.sim_time_ns: int | None = None
+        """Vehicle (simulated) time of the last TIMESYNC reply, ns."""
+        self.clock = self._sim_clock if lockstep else clock
         self.gcs_type = gcs_type
         self.target_system = target_system
         self.target_component = target_component
@@ -189,6 +193,8 @@ class Vehicle:
         self._events: deque[VehicleEvent] = deque(maxlen=10_000)
         self._statustexts: deque[tuple[float, codec.StatusText]] = deque(maxlen=64)
         self._acks: deque[tuple[float, CommandAck]] = deque(maxlen=64)
+        self._timesync_token = 0
+        self._timesync_replies: dict[int, int] = {}
 
     # =============================================================== properties
     @property
@@ -256,6 +262,44 @@ class Vehicle:
             self._handle(msg)
         self._service_timers()
 
+    # =============================================================== lockstep (bundled SITL)
+    def _sim_clock(self) -> float:
+        return 0.0 if self.sim_time_ns is None else self.sim_time_ns / 1e9
+
+    def _idle(self, timeout_s: float) -> None:
+        """Let time pass inside a wait: real waiting, or one lockstep frame."""
+        if self.lockstep:
+            try:
+                self.step()
+            except WaitTimeout:
+                pass
+        else:
+            self._pump_once(timeout_s)
+
+    def step(self, timeout_s: float = 2.0) -> int:
+        """Send TIMESYNC(tc1=0) and pump until its reply; return the vehicle's time in ns.
+
+        Against the bundled SITL in ``--lockstep`` mode this advances simulated time by one frame
+        (everything the frame produced arrives before the reply); otherwise it is a time probe.
+        ``timeout_s`` is wall time.
+        """
+        self._timesync_token += 1
+        token = self._timesync_token
+        self._service_timers()
+        self.link.send(codec.timesync_request(token))
+        wall_end = time.monotonic() + timeout_s
+        while token not in self._timesync_replies:
+            remaining = wall_end - time.monotonic()
+            if remaining <= 0:
+                raise WaitTimeout(f"TIMESYNC reply: nothing within {timeout_s:g} s")
+            for msg in self.link.recv_all(min(remaining, 0.05)):
+                self._handle(msg)
+        t_ns = self._timesync_replies.pop(token)
+        self._timesync_replies.clear()
+        self.sim_time_ns = t_ns
+        self._service_timers()
+        return t_ns
+
     def _service_timers(self) -> None:
         now = self.clock()
         if _due(self._last_gcs_heartbeat_s, self.heartbeat_period_s, now):
@@ -293,6 +337,8 @@ class Vehicle:
             if self._is_vehicle_heartbeat(msg):
                 self._on_vehicle_heartbeat(msg, now)
             return
+        if kind == "TIMESYNC" and msg.tc1 != 0 and msg.get_srcSystem() != self.link.source_system:
+            self._timesync_replies[msg.ts1] = msg.tc1  # also before the vehicle is known (lockstep start)
         if self.target_system is None or msg.get_srcSystem() != self.target_system:
             return
         boot_ms = getattr(msg, "time_boot_ms", None)
@@ -375,7 +421,7 @@ class Vehicle:
                 raise WaitTimeout(f"{what}: nothing within {timeout_s:g} s")
             if time.monotonic() > wall_deadline:
                 raise WaitTimeout(f"{what}: nothing within {timeout_s:g} s (and the injected clock is not advancing)")
-            self._pump_once(min(remaining, 0.05))
+            self._idle(min(remaining, 0.05))
 
     def _require_vehicle(self) -> VehicleState:
         if self.state is None or self.target_system is None:
@@ -401,6 +447,8 @@ class Vehicle:
         self._require_vehicle()
         self.home = None
         deadline = self.clock() + timeout_s
+        wall_deadline = _wall_guard(timeout_s)
+        last_refusal = ""
         while True:
             try:
                 self.command(codec.cmd_request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION,
@@ -409,18 +457,18 @@ class Vehicle:
                              timeout_s=max(0.1, min(self.command_timeout_s, deadline - self.clock())))
             except WaitTimeout:
                 pass
-            except CommandRefused as exc:
-                if exc.result != MAV_RESULT_UNSUPPORTED:
-                    raise
-                self.link.send(codec.command_long(mavlink.MAV_CMD_GET_HOME_POSITION,
-                                                  target_system=self.target_system,
-                                                  target_component=self.target_component or 1))
+            except CommandRefused as exc:  # FAILED while the vehicle has no home yet: keep asking
+                last_refusal = f" (last request: {exc.result_name})"
+                if exc.result == MAV_RESULT_UNSUPPORTED:
+                    self.link.send(codec.command_long(mavlink.MAV_CMD_GET_HOME_POSITION,
+                                                      target_system=self.target_system,
+                                                      target_component=self.target_component or 1))
             try:
                 return self._wait_for(lambda: self.home, max(0.0, min(1.0, deadline - self.clock())),
                                       "HOME_POSITION")
             except WaitTimeout:
-                if self.clock() >= deadline:
-                    raise WaitTimeout(f"HOME_POSITION: nothing within {timeout_s:g} s") from None
+                if self.clock() >= deadline or time.monotonic() > wall_deadline:
+                    raise WaitTimeout(f"HOME_POSITION: nothing within {timeout_s:g} s{last_refusal}") from None
 
     # =============================================================== commands
     def command(self, msg: Any, *, timeout_s: float | None = None) -> CommandAck:
@@ -453,7 +501,7 @@ class Vehicle:
                 msg.confirmation = (msg.confirmation + 1) & 0xFF
                 self.link.send(msg)
                 last_send = now
-            self._pump_once(min(deadline - now, 0.05))
+            self._idle(min(deadline - now, 0.05))
 
     def _find_ack(self, command: int, since_s: float) -> CommandAck | None:
         for t, ack in reversed(self._acks):
@@ -464,12 +512,17 @@ class Vehicle:
         return None
 
     def _statustext_after(self, since_s: float) -> str:
-        """STATUSTEXT sent with a refusal: those since the command plus a short grace period."""
+        """STATUSTEXT sent with a refusal: WARNING or worse, since the command plus a short grace.
+
+        ArduPilot queues the reason (e.g. CRITICAL "PreArm: ...") and sends it just after the ACK;
+        INFO texts that happen to arrive meanwhile ("EKF3 IMU0 origin set") are not reasons.
+        """
         grace_end = self.clock() + self.statustext_grace_s
         wall_end = _wall_guard(self.statustext_grace_s)
         while self.clock() < grace_end and time.monotonic() < wall_end:
-            self._pump_once(min(0.02, max(0.0, grace_end - self.clock())))
-        return "; ".join(st.text for st in self.recent_statustexts(since_s))
+            self._idle(min(0.02, max(0.0, grace_end - self.clock())))
+        return "; ".join(st.text for st in self.recent_statustexts(since_s)
+                         if st.severity <= mavlink.MAV_SEVERITY_WARNING)
 
     def set_mode(self, name: str, *, timeout_s: float = 5.0) -> VehicleState:
         """DO_SET_MODE to ``name`` (autopilot's own names) and wait until HEARTBEAT shows it."""
@@ -555,7 +608,7 @@ class Vehicle:
             wall_end = _wall_guard(prestream_s)
             self.send_setpoint(initial)
             while self.clock() < end and time.monotonic() < wall_end:
-                self._pump_once(min(0.05, max(0.0, end - self.clock())))
+                self._idle(min(0.05, max(0.0, end - self.clock())))
             try:
                 result = self.set_mode(self.guided_mode_name, timeout_s=timeout_s)
             except Exception:
