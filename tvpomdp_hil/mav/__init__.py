@@ -34,6 +34,7 @@ from tvpomdp_hil.mav.codec import (
     SimState,
     StatusText,
     SystemTime,
+    TimeSync,
     VehicleKind,
     VehicleState,
 )
@@ -52,6 +53,6 @@ from tvpomdp_hil.mav.vehicle import (
 __all__ = [
     "TRUE_T_NAME", "ArduPilotSetpointForm", "Attitude", "Autopilot", "CommandAck", "EventKind", "Fix",
     "GlobalPosition", "HomePosition", "Link", "LinkStats", "NamedValue", "RawFrame", "Received", "Setpoint",
-    "SimState", "StatusText", "StreamResult", "SystemTime", "Vehicle", "VehicleError", "VehicleEvent",
+    "SimState", "StatusText", "StreamResult", "SystemTime", "TimeSync", "Vehicle", "VehicleError", "VehicleEvent",
     "VehicleKind", "VehicleState", "connect", "offline_link", "parse_url",
 ]

@@ -16,7 +16,12 @@ Commanding stops by itself (and an event says why) when the vehicle leaves the c
 vehicle is still in the commanded mode and armed. Telemetry, events and refusals are returned or
 raised as typed values; policy is the loop's.
 
-All times are seconds of the injected monotonic ``clock``.
+All times are seconds of the injected monotonic ``clock``. Against a simulator running K times
+faster than real time on a wall clock, divide ``setpoint_period_s`` by K (the guided timeout is 3 s
+of *vehicle* time), or use ``lockstep=True`` with the bundled SITL's ``--lockstep``: then the clock
+is the vehicle's own time from TIMESYNC replies, :meth:`Vehicle.step` advances one frame, and every
+wait (heartbeat, ACK, mode confirmation) steps the simulation instead of sleeping — deterministic
+and independent of machine load.
 """
 
 from __future__ import annotations
