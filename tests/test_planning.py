@@ -184,7 +184,9 @@ def _seg_dist(q, a, b) -> float:
 @pytest.mark.parametrize("T_hat", [1.0, 0.6])
 def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
     p, m = _tiny_problem()
-    pl = MPSEPlanner(deep_speeds=9, deeper_speeds=9, n_quad=5, n_reward_quad=3, extrapolate=False)
+    pl = MPSEPlanner(
+        deep_speeds=9, deeper_speeds=9, n_quad=5, n_reward_quad=3, n_reward_quad_deep=3, extrapolate=False
+    )
     pl.reset(m, p)
     tm = pl.tm
     progress = MissionProgress(next_index=1)

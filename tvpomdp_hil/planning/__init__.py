@@ -21,12 +21,16 @@ relative to today's leg; a bending track is followed with course offsets, which 
 *Progress and "in order".* Only waypoints from ``next_index`` on exist for the planner (those
 behind were reached or missed, as :class:`~tvpomdp_hil.progress.MissionScorer` decides: a passed
 waypoint is missed and the next one becomes the target). A waypoint pays ``reward.waypoint``
-(the goal ``reward.goal``) on the step whose straight segment *crosses its station* — its ``u`` —
-forward and passes within ``radius_m`` of it (:func:`~tvpomdp_hil.model.waypoint_crossing_rewards`,
-nominal segment and a quadrature of the deviated ones). Course offsets within ±90° make ``u``
-non-decreasing, so a waypoint is paid at most once on any path: the state needs no memory of
-progress inside the horizon, and loitering near a waypoint earns nothing. A missed waypoint does not
-block the next (the scorer's rule). Cells past the goal's station are absorbing with value 0.
+(the goal ``reward.goal``) on the step that *crosses its station* — its ``u`` — forward and whose
+straight segment passes within ``radius_m`` of it (nominal segment, and a quadrature of the
+deviated ones: :func:`~tvpomdp_hil.model.waypoint_crossing_rewards`). "Crossing" is judged on the
+grid rows the move's mass lands in, so it telescopes exactly with the kernels: course offsets
+within ±90° make the row non-decreasing, hence a waypoint is paid at most once along any path, the
+state needs no memory of progress inside the horizon, and loitering near a waypoint earns
+nothing. A missed waypoint does not block the next (the scorer's rule). Rows at or past the goal's
+station are absorbing with value 0. Once the vehicle is past the goal's station without having
+reached it (the goal cannot be skipped) the reference bearing turns to point at the goal
+(:func:`reference_bearing`), so the action set can still reach it.
 
 *Step rewards.* ``reward.safe_step`` / ``reward.unsafe_step`` for the cell a step ends in (inside
 or outside ``H_safe``; both 0 for the USV).
@@ -49,9 +53,11 @@ induction over the horizon; the root takes ``argmax_a Σ_s b(s) Q_0(s, a)`` over
 support (cells holding ``support_mass`` of it, at most ``max_support``). QMDP assumes the state
 is known after one step — reasonable here, where a step's fixes pin the position to a cell.
 
-*Cost.* The root uses every action (152 for the USV); backups below it use every course at
-``deep_speeds`` speed levels (39 actions for the USV), which is what keeps a USV decision within
-its latency budget. Layouts are cached: a second decision on the same grid placement and
+*Cost.* The root uses every action (152 for the USV) and a 5-bin reward quadrature; the first
+backup below it uses every course at ``deep_speeds`` speed levels (2: 38 actions for the USV), the
+deeper ones at ``deeper_speeds`` (1: 19), with a 1-bin reward quadrature (plus the clip masses),
+which is what keeps a USV decision within its latency budget. The terminal heuristic is evaluated
+on every other cell and interpolated. Layouts are cached: a second decision on the same grid placement and
 progress (e.g. re-planning when ``T̂`` moves) reuses rewards and geometry and only redoes the
 backups. Deterministic: same inputs and history → same decision.
 """

@@ -60,7 +60,25 @@ class Planner(Protocol):
     ) -> Decision: ...
 
 
-def reference_bearing(mission: Mission, progress: MissionProgress) -> float:
-    """Bearing (rad, ENU) the actions' course offsets are relative to: the leg to the next waypoint."""
+def reference_bearing(
+    mission: Mission, progress: MissionProgress, position_enu: np.ndarray | None = None
+) -> float:
+    """Bearing (rad, ENU) the actions' course offsets are relative to: the leg to the next waypoint.
+
+    With a position that is already past the target's station along that leg (only possible for
+    the goal, which cannot be skipped), the bearing from the position to the target instead, so
+    the action set (offsets within ±90°) can still reach it.
+    """
     i = min(progress.next_index, len(mission.waypoints) - 1)
-    return mission.leg_bearing(i)
+    leg = mission.leg_bearing(i)
+    if position_enu is None or i < len(mission.waypoints) - 1:
+        return leg
+    a = np.asarray(mission.start if i == 0 else mission.waypoints[i - 1], float)
+    b = np.asarray(mission.waypoints[i], float)
+    p = np.asarray(position_enu, float)
+    ab = b - a
+    length = float(np.hypot(*ab))
+    if length > 0.0 and float(np.dot(p - a, ab)) / length > length:
+        d = b - p
+        return float(np.arctan2(d[1], d[0]))
+    return leg

@@ -116,7 +116,9 @@ class MPSEPlanner:
     planning window, m), ``along_fraction`` (where the vehicle sits along the window, 0 = back
     edge), ``deep_speeds`` (speed levels kept one step below the root; every course is kept),
     ``deeper_speeds`` (speed levels kept further down),
-    ``n_quad`` / ``n_reward_quad`` (deviation quadrature of the kernels / of the waypoint rewards),
+    ``n_quad`` (deviation quadrature bins of the kernels), ``n_reward_quad`` / ``n_reward_quad_deep``
+    (bins of the deviation quadrature of the waypoint rewards, at the root / below it; the two clip
+    masses come on top),
     ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum).
     """
 
@@ -136,6 +138,7 @@ class MPSEPlanner:
         deeper_speeds: int = 1,
         n_quad: int = 9,
         n_reward_quad: int = 5,
+        n_reward_quad_deep: int = 1,
         support_mass: float = 0.9999,
         max_support: int = 64,
     ) -> None:
@@ -152,6 +155,7 @@ class MPSEPlanner:
         self.deeper_speeds = deeper_speeds
         self.n_quad = n_quad
         self.n_reward_quad = n_reward_quad
+        self.n_reward_quad_deep = n_reward_quad_deep
         self.support_mass = support_mass
         self.max_support = max_support
         self._ready = False
@@ -201,17 +205,12 @@ class MPSEPlanner:
         self._root_d_off, self._root_d_w = _padded_stencil_arrays(list(self.tm.deviation), self.pw)
         ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
         self._interior = ((ii + m) * self.pw + (jj + m)).ravel()
-        # reward outcomes: nominal displacement, and the deviation quadrature, per action
-        th, wq = deviation_quadrature(
-            profile.disturbance.sigma_rad, profile.disturbance.clip_rad, self.n_reward_quad
-        )
+        # reward outcomes per action: the nominal move (rows 0..A-1 of the result) and a quadrature of
+        # the deviated ones (rows A..2A-1); finer at the root than below it
         L = profile.speeds * profile.decision_step_s
         c = profile.course_offsets
-        self._disp_nom = np.stack([L * np.cos(c), L * np.sin(c)], -1)  # (A, 2)
-        ang = c[:, None] + th[None, :]
-        self._disp_dev = np.stack([L[:, None] * np.cos(ang), L[:, None] * np.sin(ang)], -1).reshape(-1, 2)
-        self._dev_action = np.repeat(np.arange(A), th.size)
-        self._dev_weight = np.tile(wq, A)
+        self._root_outcomes = self._outcomes(profile, np.arange(A), self.n_reward_quad)
+        self._deep_outcomes = self._outcomes(profile, self.deep, self.n_reward_quad_deep)
         self._step_len = float(L.max())
         max_off = float(np.max(np.abs(c))) if c.size else 0.0
         self._lateral_len = max(self._step_len * math.sin(max(max_off, 1e-3)), 1e-6)
@@ -222,6 +221,20 @@ class MPSEPlanner:
         self._last_T: tuple[float, float] | None = None
         self._layout: _Layout | None = None
         self._ready = True
+
+    @staticmethod
+    def _outcomes(profile: VehicleProfile, actions: np.ndarray, n_quad: int) -> tuple[np.ndarray, ...]:
+        """Displacements (m, frame), result row and probability of each reward outcome of ``actions``."""
+        th, wq = deviation_quadrature(profile.disturbance.sigma_rad, profile.disturbance.clip_rad, n_quad)
+        L = profile.speeds[actions] * profile.decision_step_s
+        c = profile.course_offsets[actions]
+        n = actions.size
+        ang = np.concatenate([c, (c[:, None] + th[None, :]).ravel()])
+        dist = np.concatenate([L, np.repeat(L, th.size)])
+        disp = np.stack([dist * np.cos(ang), dist * np.sin(ang)], -1)
+        row = np.concatenate([np.arange(n), n + np.repeat(np.arange(n), th.size)])
+        weight = np.concatenate([np.ones(n), np.tile(wq, n)])
+        return disp, row, weight
 
     @staticmethod
     def _stop_action(profile: VehicleProfile) -> int:
@@ -245,7 +258,7 @@ class MPSEPlanner:
         if not math.isfinite(T_hat) or not 0.0 <= T_hat <= 1.0:
             raise ValueError(f"T_hat must be in [0, 1], got {T_hat}")
         T_seq = self._T_sequence(float(t_s), float(T_hat))
-        beta = reference_bearing(self.mission, progress)
+        beta = reference_bearing(self.mission, progress, belief.mean_enu)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
             a = self.profile.actions[self._stop]
             return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
@@ -357,34 +370,20 @@ class MPSEPlanner:
             done = padded.centres_uv().reshape(-1, 2)[:, 0] >= uv[-1, 0] - 1e-9
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
-        rows = np.arange(na)
-        d = self.deep
-        A = len(self.profile.actions)
-        rn_all = waypoint_crossing_rewards(
-            rows, grid, self._disp_nom[d], np.arange(d.size), np.ones(d.size), d.size, uv, values, rw.radius_m
+        nd = self.deep.size
+        disp, row, weight = self._deep_outcomes
+        r_all = waypoint_crossing_rewards(
+            np.arange(na), grid, disp, row, weight, 2 * nd, uv, values, rw.radius_m
         )
-        dev_sel = np.isin(self._dev_action, d)
-        remap = np.full(A, -1)
-        remap[d] = np.arange(d.size)
-        rd_all = waypoint_crossing_rewards(
-            rows,
-            grid,
-            self._disp_dev[dev_sel],
-            remap[self._dev_action[dev_sel]],
-            self._dev_weight[dev_sel],
-            d.size,
-            uv,
-            values,
-            rw.radius_m,
-        )
+        rn_all, rd_all = r_all[:nd], r_all[nd:]
         return _Layout(
             key,
             grid,
             terminal,
             step_reward,
             done,
-            rn_all.reshape(d.size, -1),
-            rd_all.reshape(d.size, -1),
+            rn_all.reshape(nd, -1),
+            rd_all.reshape(nd, -1),
             uv,
             values,
         )
@@ -418,20 +417,11 @@ class MPSEPlanner:
         urows, rinv = np.unique(rows, return_inverse=True)
         A = len(self.profile.actions)
         rw = self.profile.reward
-        rn = waypoint_crossing_rewards(
-            urows, grid, self._disp_nom, np.arange(A), np.ones(A), A, lay.wps_uv, lay.wp_values, rw.radius_m
-        )[:, rinv, cols]  # (A, K)
-        rd = waypoint_crossing_rewards(
-            urows,
-            grid,
-            self._disp_dev,
-            self._dev_action,
-            self._dev_weight,
-            A,
-            lay.wps_uv,
-            lay.wp_values,
-            rw.radius_m,
-        )[:, rinv, cols]
+        disp, row, weight = self._root_outcomes
+        r_all = waypoint_crossing_rewards(
+            urows, grid, disp, row, weight, 2 * A, lay.wps_uv, lay.wp_values, rw.radius_m
+        )[:, rinv, cols]  # (2A, K)
+        rn, rd = r_all[:A], r_all[A:]
         p = self._interior[cells]  # (K,) flat padded index
         wn = (W1[p[None, :, None] + self._root_n_off[:, None, :]] * self._root_n_w[:, None, :]).sum(-1)
         wd = (W1[p[None, :, None] + self._root_d_off[:, None, :]] * self._root_d_w[:, None, :]).sum(-1)
