@@ -147,6 +147,9 @@ def test_step_information_limits() -> None:
     perfect = np.array([[1.0, 0.0], [0.0, 1.0]])  # outcome seen directly
     assert step_information(perfect) == pytest.approx(1.0)
     assert step_information(np.ones((4, 2))) == 0.0
+    seen = np.array([[1.0, 0.0]] * 3 + [[0.0, 1.0]] * 7)  # outcomes in proportion at T = 0.3
+    assert step_information(seen, np.full(10, 0.3)) == pytest.approx(1.0)
+    assert math.isnan(step_information(perfect, np.array([0.0, 1.0])))
 
 
 def _physics_row(profile, mission, speed: float, step_s: float, seeds: int, steps: int) -> tuple[float, float, float]:

@@ -193,13 +193,18 @@ def rollout(
     )  # fmt: skip
 
 
-def step_information(likelihoods: np.ndarray, prior_nominal: float = 0.5) -> float:
+def step_information(likelihoods: np.ndarray, prior_nominal: float | np.ndarray = 0.5) -> float:
     """Fisher information about ``T`` per step, as a fraction of ``1/(T(1−T))`` (outcome seen directly).
 
-    ``likelihoods`` are ``(ℓ_nom, ℓ_dev)`` pairs of steps drawn *at* ``T = prior_nominal``; the
-    per-step information is ``E[(ℓ_nom − ℓ_dev)² / (T ℓ_nom + (1−T) ℓ_dev)²]``.
+    ``likelihoods`` are ``(ℓ_nom, ℓ_dev)`` pairs of steps drawn at ``T = prior_nominal`` (a number,
+    or one value per step); the per-step information is ``E[(ℓ_nom − ℓ_dev)² / (T ℓ_nom + (1−T) ℓ_dev)²]``.
+    Steps at ``T`` of 0 or 1 (where the fraction is undefined) are left out.
     """
-    lk = np.asarray(likelihoods, dtype=float)
-    t = prior_nominal
-    info = np.mean(((lk[:, 0] - lk[:, 1]) / (t * lk[:, 0] + (1.0 - t) * lk[:, 1])) ** 2)
-    return float(info * t * (1.0 - t))
+    lk = np.asarray(likelihoods, dtype=float).reshape(-1, 2)
+    t = np.broadcast_to(np.asarray(prior_nominal, dtype=float), lk[:, 0].shape)
+    keep = (t > 0.0) & (t < 1.0)
+    if not keep.any():
+        return float("nan")
+    lk, t = lk[keep], t[keep]
+    score = (lk[:, 0] - lk[:, 1]) / (t * lk[:, 0] + (1.0 - t) * lk[:, 1])
+    return float(np.mean(score**2 * t * (1.0 - t)))

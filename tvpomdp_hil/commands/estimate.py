@@ -170,7 +170,7 @@ def bench(
     make_estimator, _ = _estimator_factory()
     n_steps = steps or default_steps(setup.schedule, setup.step_s)
     maes: dict[str, list[float]] = {n: [] for n in names}
-    lks, usable, sig, dev, true_t = [], [], [], [], []
+    lks, lk_t, usable, sig, dev, true_t = [], [], [], [], [], []
     for i in range(seeds):
         rng = np.random.default_rng([first_seed + i, 0x7E57])
         ro = rollout(
@@ -187,6 +187,7 @@ def bench(
             t_hat = run_estimator_on(est, ro, times)
             maes[name].append(float(np.mean(np.abs(t_hat - ro.true_T))))
         lks.append(ro.likelihoods[ro.usable])
+        lk_t.append(ro.true_T[ro.usable])
         usable.append(ro.usable)
         sig.append(ro.sigma[ro.usable])
         dev.append(ro.deviated)
@@ -220,7 +221,7 @@ def bench(
             "sigma_chi_deg_median": math.degrees(float(np.median(all_sig))) if all_sig.size else math.nan,
             "deviated_fraction": float(np.concatenate(dev).mean()),
             "expected_deviated_fraction": float(1.0 - all_t.mean()),
-            "information_at_T_half": step_information(np.vstack(lks)) if all_sig.size else math.nan,
+            "information_per_step": step_information(np.vstack(lks), np.concatenate(lk_t)) if all_sig.size else math.nan,
         },
         "estimators": ests,
     }
@@ -232,7 +233,8 @@ def _table(res: dict[str, Any]) -> str:
         f"schedule {res['schedule']}  vehicle {res['vehicle']}  seeds {res['seeds']}  steps {res['steps']} x "
         f"{res['step_s']:g} s  speed {res['speed_mps']:.2f} m/s  prior {res['prior']:g}  t: {res['time_base']}",
         f"evidence: usable {ev['usable_fraction']:.3f}  sigma_chi {ev['sigma_chi_deg_median']:.2f} deg  "
-        f"deviated {ev['deviated_fraction']:.3f} (expected {ev['expected_deviated_fraction']:.3f})",
+        f"deviated {ev['deviated_fraction']:.3f} (expected {ev['expected_deviated_fraction']:.3f})  "
+        f"information/step {ev['information_per_step']:.2f} of an observed outcome",
         "",
         f"{'estimator':<12} {'MAE':>7} {'±95% CI':>8}",
     ]
