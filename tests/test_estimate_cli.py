@@ -119,3 +119,13 @@ def test_paper_scenarios_full_bench() -> None:
         assert p.returncode == 0, p.stderr
         res = json.loads(p.stdout)
         assert all(0.0 < e["mae_mean"] < 0.5 for e in res["estimators"].values())
+
+
+def test_missing_estimation_package_is_a_clear_error(monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    import types
+
+    monkeypatch.setitem(sys.modules, "tvpomdp_hil.estimation", types.ModuleType("tvpomdp_hil.estimation"))
+    assert main(["estimate", "--schedule", "usv-s2", "--seeds", "1", "--steps", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "tvpomdp_hil.estimation" in err and "make_estimator" in err
