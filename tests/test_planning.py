@@ -184,9 +184,7 @@ def _seg_dist(q, a, b) -> float:
 @pytest.mark.parametrize("T_hat", [1.0, 0.6])
 def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
     p, m = _tiny_problem()
-    pl = MPSEPlanner(
-        deep_speeds=9, deeper_speeds=9, n_quad=5, n_reward_quad=3, n_reward_quad_deep=3, extrapolate=False
-    )
+    pl = MPSEPlanner(deep_speeds=9, deeper_speeds=9, n_quad=3, n_quad_deep=2, extrapolate=False)
     pl.reset(m, p)
     tm = pl.tm
     progress = MissionProgress(next_index=1)
@@ -204,7 +202,8 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
     na, nc, M = pl.n_along, pl.n_cross, pl.margin
     ph, pw = na + 2 * M, nc + 2 * M
     gamma, H = pl.gamma, pl.horizon
-    th, wq = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)
+    quad = {0: deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)}
+    quad[1] = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 2)
     L = 0.22 * 10.0
     wps, vals, r = lay.wps_uv, lay.wp_values, p.reward.radius_m
 
@@ -240,10 +239,16 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
             return 0.0
         T = T_hat
         off = p.actions[a].course_offset_rad
+        model = tm if depth == 0 else pl.tm_deep
+        th, wq = quad[min(depth, 1)]
         total = 0.0
         for st, weight, rew in (
-            (tm.nominal[a], T, crossing(i, j, off)),
-            (tm.deviation[a], 1 - T, sum(w * crossing(i, j, off + t) for t, w in zip(th, wq, strict=True))),
+            (model.nominal[a], T, crossing(i, j, off)),
+            (
+                model.deviation[a],
+                1 - T,
+                sum(w * crossing(i, j, off + t) for t, w in zip(th, wq, strict=True)),
+            ),
         ):
             future = 0.0
             for di, dj, w in zip(st.di, st.dj, st.w, strict=True):

@@ -36,12 +36,16 @@ reached it (the goal cannot be skipped) the reference bearing turns to point at 
 or outside ``H_safe``; both 0 for the USV).
 
 *Terminal value* at the horizon, and for cells of the padding (mass leaving the window): a
-heuristic value-to-go from the path geometry — with ``n`` the remaining path length in steps at full
-speed and ``G(n) = (1−γⁿ)/(1−γ)``: ``(safe_step + waypoint·L/spacing)·G(n) + goal·γⁿ
-+ (unsafe_step − safe_step)·G(outside/L_lat) − (waypoint/spacing)·cross_track``, where ``L`` is
-the longest step, ``L_lat`` its largest sideways component and ``outside`` the distance beyond
-``H_safe``. Padding cells are not backed up (absorbing), so a move that leaves the window is valued
-by the heuristic.
+heuristic value-to-go from the path geometry, with ``L`` the longest step, ``n`` the path length
+left to the goal in steps of ``L`` and ``G(n) = (1−γⁿ)/(1−γ)``:
+``safe_step·G(n) + (unsafe_step − safe_step)·G(outside/L_lat) + Σ_w value_w·γ^(lead_w/L)
+− (waypoint/spacing)·cross_track``. The sum runs over the waypoints (and the goal) still ahead of
+the cell — for the ones near the window, "ahead" is the crossing rule's own test (the cell's row
+is before the station), so a waypoint is never both credited and still expected — with
+``lead_w`` the path length to it; ``outside`` is the distance beyond ``H_safe`` and ``L_lat`` the
+largest sideways component of a step. Padding cells are not backed up (absorbing), so a move that
+leaves the window is valued by the heuristic. It is evaluated on every other cell and
+interpolated, except the crossing indicator.
 
 *Time-varying model.* Step ``k`` of the horizon uses ``T_k = clip(T̂ + k·ṡ, 0, 1)``, with ``ṡ``
 the change of ``T̂`` since the previous decision per decision step, clipped to ``±Δmax`` (``Δmax``
@@ -53,11 +57,12 @@ induction over the horizon; the root takes ``argmax_a Σ_s b(s) Q_0(s, a)`` over
 support (cells holding ``support_mass`` of it, at most ``max_support``). QMDP assumes the state
 is known after one step — reasonable here, where a step's fixes pin the position to a cell.
 
-*Cost.* The root uses every action (152 for the USV) and a 5-bin reward quadrature; the first
-backup below it uses every course at ``deep_speeds`` speed levels (2: 38 actions for the USV), the
-deeper ones at ``deeper_speeds`` (1: 19), with a 1-bin reward quadrature (plus the clip masses),
-which is what keeps a USV decision within its latency budget. The terminal heuristic is evaluated
-on every other cell and interpolated. Layouts are cached: a second decision on the same grid placement and
+*Cost.* The root uses every action (152 for the USV) and a 5-bin deviation quadrature (plus the two
+clip masses) for its kernels and rewards; the first backup below it uses every course at
+``deep_speeds`` speed levels (2: 38 actions for the USV), the deeper ones at ``deeper_speeds``
+(1: 19), with a 1-bin quadrature (the clip masses and the interior mean) — kernels and rewards of
+a level always share their quadrature, which the no-double-credit argument above needs. This is
+what keeps a USV decision within its latency budget. Layouts are cached: a second decision on the same grid placement and
 progress (e.g. re-planning when ``T̂`` moves) reuses rewards and geometry and only redoes the
 backups. Deterministic: same inputs and history → same decision.
 """

@@ -116,9 +116,8 @@ class MPSEPlanner:
     planning window, m), ``along_fraction`` (where the vehicle sits along the window, 0 = back
     edge), ``deep_speeds`` (speed levels kept one step below the root; every course is kept),
     ``deeper_speeds`` (speed levels kept further down),
-    ``n_quad`` (deviation quadrature bins of the kernels), ``n_reward_quad`` / ``n_reward_quad_deep``
-    (bins of the deviation quadrature of the waypoint rewards, at the root / below it; the two clip
-    masses come on top),
+    ``n_quad`` / ``n_quad_deep`` (bins of the deviation quadrature of kernels and waypoint rewards
+    at the root / below it; the two clip masses come on top),
     ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum).
     """
 
@@ -136,9 +135,8 @@ class MPSEPlanner:
         along_fraction: float = 0.15,
         deep_speeds: int = 2,
         deeper_speeds: int = 1,
-        n_quad: int = 9,
-        n_reward_quad: int = 5,
-        n_reward_quad_deep: int = 1,
+        n_quad: int = 5,
+        n_quad_deep: int = 1,
         support_mass: float = 0.9999,
         max_support: int = 64,
     ) -> None:
@@ -154,8 +152,7 @@ class MPSEPlanner:
         self.deep_speeds = deep_speeds
         self.deeper_speeds = deeper_speeds
         self.n_quad = n_quad
-        self.n_reward_quad = n_reward_quad
-        self.n_reward_quad_deep = n_reward_quad_deep
+        self.n_quad_deep = n_quad_deep
         self.support_mass = support_mass
         self.max_support = max_support
         self._ready = False
@@ -180,8 +177,11 @@ class MPSEPlanner:
         )
         self.n_along = max(4, int(math.ceil(float(along) / self.cell)))
         self.n_cross = max(4, int(round(extent / self.cell)))
+        # kernels and waypoint rewards share one deviation quadrature per level, so that a waypoint's
+        # credit and the mass the kernel lands past its station agree exactly (no double credit)
         self.tm = TransitionModel.from_profile(profile, self.cell, n_quad=self.n_quad)
-        self.margin = self.tm.reach_cells + 1
+        self.tm_deep = TransitionModel.from_profile(profile, self.cell, n_quad=self.n_quad_deep)
+        self.margin = max(self.tm.reach_cells, self.tm_deep.reach_cells) + 1
         self.geometry = PathGeometry(mission)
         self.deep = _deep_action_set(profile, self.deep_speeds)
         na, nc, m = self.n_along, self.n_cross, self.margin
@@ -197,8 +197,8 @@ class MPSEPlanner:
             acts = self.deep[sel]
             self._ops[level] = (
                 sel,
-                _stencil_operator([self.tm.nominal[a] for a in acts], proto, m),
-                _stencil_operator([self.tm.deviation[a] for a in acts], proto, m),
+                _stencil_operator([self.tm_deep.nominal[a] for a in acts], proto, m),
+                _stencil_operator([self.tm_deep.deviation[a] for a in acts], proto, m),
             )
         A = len(profile.actions)
         self._root_n_off, self._root_n_w = _padded_stencil_arrays(list(self.tm.nominal), self.pw)
@@ -209,8 +209,8 @@ class MPSEPlanner:
         # the deviated ones (rows A..2A-1); finer at the root than below it
         L = profile.speeds * profile.decision_step_s
         c = profile.course_offsets
-        self._root_outcomes = self._outcomes(profile, np.arange(A), self.n_reward_quad)
-        self._deep_outcomes = self._outcomes(profile, self.deep, self.n_reward_quad_deep)
+        self._root_outcomes = self._outcomes(profile, np.arange(A), self.n_quad)
+        self._deep_outcomes = self._outcomes(profile, self.deep, self.n_quad_deep)
         self._step_len = float(L.max())
         max_off = float(np.max(np.abs(c))) if c.size else 0.0
         self._lateral_len = max(self._step_len * math.sin(max(max_off, 1e-3)), 1e-6)
@@ -341,33 +341,40 @@ class MPSEPlanner:
             return steps if g >= 1.0 else (1.0 - g**steps) / (1.0 - g)
 
         n_rem = met.remaining_m / self._step_len
-        waypoint_rate = rw.waypoint * self._step_len / self.geometry.mean_spacing_m
         kappa = rw.waypoint / self.geometry.mean_spacing_m
-        terminal = (
-            (rw.safe_step + waypoint_rate) * G(n_rem)
-            + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
-            + rw.goal * g**n_rem
-            - kappa * met.cross_track_m
-        )
         step_reward = np.where(met.outside_m > 0.0, rw.unsafe_step, rw.safe_step).astype(float)
-        # waypoints ahead within reach of the window, in the frame
+        # waypoints ahead within reach of the window, in the frame: from next_index up to the first
+        # one beyond the window (the path may come back later; not within this horizon)
         wps = np.asarray(self.mission.waypoints, float)
         last = len(wps) - 1
         idx = np.arange(progress.next_index, len(wps))
         uv = grid.frame.to_frame(wps[idx])
-        u_hi = grid.u0 + na * c + self._step_len + rw.radius_m
-        u_lo = grid.u0 - rw.radius_m
-        keep = (uv[:, 0] <= u_hi) & (uv[:, 0] >= u_lo)
-        # stop at the first waypoint beyond the window (the path may come back later; not this horizon)
-        if not np.all(keep):
-            first_out = int(np.argmin(keep)) if not keep[0] else int(np.argmax(~keep))
-            keep[first_out:] = False
-        idx, uv = idx[keep], uv[keep]
-        values = np.where(idx == last, rw.goal, rw.waypoint).astype(float)
+        beyond = uv[:, 0] > grid.u0 + na * c + self._step_len + rw.radius_m
+        n_near = int(np.argmax(beyond)) if beyond.any() else idx.size
+        values_all = np.where(idx == last, rw.goal, rw.waypoint).astype(float)
+        stations = np.array([self.geometry.station_m(int(j)) for j in idx])
+        idx, uv, values = idx[:n_near], uv[:n_near], values_all[:n_near]
+        # value-to-go of the waypoints still ahead if followed at full speed: near ones count while the
+        # cell's row is before their station (the crossing rule's own test), far ones by path length
+        s_cell = self.geometry.total_m - met.remaining_m
+        u_cell = padded.centres_uv().reshape(-1, 2)[:, 0]
+        ahead = u_cell[:, None] < uv[None, :, 0] - 1e-9
+        lead = np.maximum(stations[None, :n_near] - s_cell[:, None], 0.0) / self._step_len
+        future = (ahead * values[None, :] * g**lead).sum(axis=1)
+        if n_near < stations.size:
+            s_ref = float(s_cell.min())
+            far = float(np.sum(values_all[n_near:] * g ** ((stations[n_near:] - s_ref) / self._step_len)))
+            future += far * g ** ((s_ref - s_cell) / self._step_len)
+        terminal = (
+            rw.safe_step * G(n_rem)
+            + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
+            + future
+            - kappa * met.cross_track_m
+        )
         done = np.zeros(pts.shape[0], bool)
         if idx.size and idx[-1] == last:
             # rows at or past the goal's station: the crossing rule pays the goal on entering them
-            done = padded.centres_uv().reshape(-1, 2)[:, 0] >= uv[-1, 0] - 1e-9
+            done = u_cell >= uv[-1, 0] - 1e-9
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
         nd = self.deep.size
