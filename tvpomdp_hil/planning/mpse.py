@@ -22,6 +22,11 @@ from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
 __all__ = ["MPSEPlanner", "T_schedule"]
 
 
+def _wrap(a: float) -> float:
+    """Angle wrapped to [-π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def T_schedule(T_hat: float, slope: float, horizon: int, delta_max: float) -> np.ndarray:
     """``T`` assumed for steps ``0..horizon-1``: ``T̂ + k·slope``, ``|slope| ≤ Δmax``, clipped to [0, 1]."""
     s = float(np.clip(slope, -delta_max, delta_max))
@@ -112,9 +117,10 @@ class MPSEPlanner:
 
     Parameters (all optional; ``None`` takes the profile's ``[planner]`` value):
     ``horizon_steps``, ``discount``, ``delta_max`` (bound on ``|T_{k+1} − T_k|`` used to extrapolate
-    ``T̂`` over the horizon), ``extrapolate`` (``False``: hold ``T̂``), ``extent_m`` (side of the
-    planning window, m), ``along_fraction`` (where the vehicle sits along the window, 0 = back
-    edge), ``deep_speeds`` (speed levels kept one step below the root; every course is kept),
+    ``T̂`` over the horizon), ``extrapolate`` (``False``: hold ``T̂``), ``extent_m`` (cross-track
+    width of the planning window, m), ``along_m`` (its length; default: the profile's extent or
+    enough for all but the last step of the horizon to stay on it, whichever is longer),
+    ``along_fraction`` (where the vehicle sits along the window, 0 = back edge), ``deep_speeds`` (speed levels kept one step below the root; every course is kept),
     ``deeper_speeds`` (speed levels kept further down),
     ``n_quad`` / ``n_quad_deep`` (bins of the deviation quadrature of kernels and waypoint rewards
     at the root / below it; the two clip masses come on top),
@@ -261,7 +267,9 @@ class MPSEPlanner:
         beta = reference_bearing(self.mission, progress, belief.mean_enu)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
             a = self.profile.actions[self._stop]
-            return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
+            return Decision(
+                a.index, 0.0, None, _wrap(beta + a.course_offset_rad), a.speed_mps, beta, {"done": True}
+            )
         lay = self._layout_for(belief, progress, beta)
         grid = lay.grid
         b = belief.resampled(grid).ravel()
@@ -276,7 +284,9 @@ class MPSEPlanner:
             "frame_bearing_rad": beta,
             "horizon": self.horizon,
         }
-        return Decision(best, float(q[best]), q, beta + act.course_offset_rad, act.speed_mps, beta, info)
+        return Decision(
+            best, float(q[best]), q, _wrap(beta + act.course_offset_rad), act.speed_mps, beta, info
+        )
 
     def _T_sequence(self, t_s: float, T_hat: float) -> np.ndarray:
         slope = 0.0
