@@ -163,14 +163,12 @@ def _tiny_problem():
 
 
 def _crossing_share(su: float, du: float, uw: float, cell: float) -> float:
-    """Brute force of the crossing rule: the share of the landing mass whose row is at/past the station."""
+    """Brute force of the crossing rule: share of the landing mass (bilinear rows fl, fl+1) at or past
+    the station, minus 1 if the start already was."""
     fl = math.floor(du / cell)
     f = du / cell - fl
-    if su < uw <= su + fl * cell + 1e-9:
-        return 1.0
-    if su < uw and su + fl * cell < uw <= su + (fl + 1) * cell:
-        return f
-    return 0.0
+    after = (1 - f) * (su + fl * cell >= uw - 1e-9) + f * (su + (fl + 1) * cell >= uw - 1e-9)
+    return float(after) - float(su >= uw)
 
 
 def _seg_dist(q, a, b) -> float:
@@ -216,7 +214,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
         tot = 0.0
         for w in range(len(wps)):
             share = _crossing_share(s[0], e[0] - s[0], wps[w, 0], g.cell_m)
-            if share > 0 and _seg_dist(wps[w], s, e) <= r:
+            if share != 0 and _seg_dist(wps[w], s, e) <= r:
                 tot += share * vals[w]
         return tot
 

@@ -486,10 +486,10 @@ def waypoint_crossing_rewards(
     ``waypoint_values[w]`` when it *crosses the station* ``u_w`` of waypoint ``w`` forward and its
     straight segment passes within ``radius_m`` of the waypoint. "Crosses" is judged on the cells
     the move lands in, so that it telescopes on the grid: the kernel splits the end point between
-    the rows below and above it (weights ``1−f``, ``f``), and the crossing counts for the part of
-    the mass whose row centre is at or past ``u_w`` while the start row's is before it. Along any
-    path whose row never decreases — which course offsets within ±90° make (nearly) true — each
-    waypoint is then paid at most once, so the credit needs no memory in the state.
+    the rows below and above it (weights ``1−f``, ``f``), and the step earns the value times the
+    share of the landing mass whose row centre is at or past ``u_w``, minus one if the start row's
+    already was (a move back across the station pays the credit back). The credit thus telescopes:
+    along any path of cells a waypoint is paid at most once net, so it needs no memory in the state.
     ``u_rows`` (sorted) are the rows of ``grid`` to evaluate. Cost is linear in the number of
     (outcome, row, waypoint) crossings: each adds to a contiguous run of cells in ``v``.
     """
@@ -506,20 +506,41 @@ def waypoint_crossing_rewards(
     e = du / c
     fl = np.floor(e)
     frac = e - fl
-    # rows whose move can cross each station: u_w - (fl+1) c <= u_row < u_w (u_row sorted)
-    r_lo = np.searchsorted(uc, wps[None, :, 0] - ((fl + 1.0) * c)[:, None], side="left")  # (K, W)
-    r_hi = np.searchsorted(uc, wps[None, :, 0], side="left")
-    counts = np.maximum(r_hi - r_lo, 0).ravel()
-    total = int(counts.sum())
-    if total == 0:
+    # rows whose move can cross each station (u_row sorted): forward from u_w - (fl+1) c <= u_row < u_w,
+    # backward (fl < 0) from u_w <= u_row < u_w - fl c
+    uw = wps[None, :, 0]
+    spans = (
+        (
+            np.searchsorted(uc, uw - ((fl + 1.0) * c)[:, None], side="left"),
+            np.searchsorted(uc, uw, side="left"),
+        ),
+        (np.searchsorted(uc, uw, side="left"), np.searchsorted(uc, uw - (fl * c)[:, None], side="left")),
+    )
+    ks, rs, ws, sg = [], [], [], []
+    for sign, (r_lo, r_hi) in zip((1.0, -1.0), spans, strict=True):
+        r_lo, r_hi = np.broadcast_arrays(r_lo, r_hi)
+        counts = np.maximum(r_hi - r_lo, 0).ravel()
+        total = int(counts.sum())
+        if total == 0:
+            continue
+        pair = np.repeat(np.arange(counts.size), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        kk, ww = np.divmod(pair, wps.shape[0])
+        ks.append(kk)
+        ws.append(ww)
+        rs.append(r_lo.ravel()[pair] + (np.arange(total) - first))
+        sg.append(np.full(total, sign))
+    if not ks:
         return np.zeros((n_actions, nr, nc))
-    pair = np.repeat(np.arange(counts.size), counts)
-    first = np.repeat(np.cumsum(counts) - counts, counts)
-    r = r_lo.ravel()[pair] + (np.arange(total) - first)
-    k, w = np.divmod(pair, wps.shape[0])
+    k, w, r, sign = (np.concatenate(a) for a in (ks, ws, rs, sg))
     x = wps[w, 0] - uc[r]
-    # all of the mass lands at or past the station, or only the part split to the upper row
-    share = np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k])
+    # share of the landing mass (split 1-f / f between the rows fl and fl+1 above the start) that ends
+    # at or past the station, minus 1 if the start already was: +1 or +f forward, -1 or -(1-f) backward
+    share = np.where(
+        sign > 0,
+        np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k]),
+        np.where(x > (fl[k] + 1.0) * c + 1e-9, -1.0, -(1.0 - frac[k])),
+    )
     lo, hi = _capsule_interval(x, du[k], displacements[k, 1], radius_m)
     # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
     vw = wps[w, 1]
@@ -527,7 +548,7 @@ def waypoint_crossing_rewards(
     j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
     j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
     j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
-    ok = (j_lo <= j_hi) & (lo <= hi) & (share > 0.0)
+    ok = (j_lo <= j_hi) & (lo <= hi) & (share != 0.0)
     if not np.any(ok):
         return np.zeros((n_actions, nr, nc))
     a = outcome_action[k[ok]]
