@@ -366,15 +366,16 @@ class MPSEPlanner:
         idx, uv, values = idx[:n_near], uv[:n_near], values_all[:n_near]
         # value-to-go of the waypoints still ahead if followed at full speed: near ones count while the
         # cell's row is before their station (the crossing rule's own test), far ones by path length
+        # γ^(lead/L) factorises into a per-waypoint and a per-cell term, and "ahead" depends on the row
         s_cell = self.geometry.total_m - met.remaining_m
-        u_cell = padded.centres_uv().reshape(-1, 2)[:, 0]
-        ahead = u_cell[:, None] < uv[None, :, 0] - 1e-9
-        lead = np.maximum(stations[None, :n_near] - s_cell[:, None], 0.0) / self._step_len
-        future = (ahead * values[None, :] * g**lead).sum(axis=1)
-        if n_near < stations.size:
-            s_ref = float(s_cell.min())
-            far = float(np.sum(values_all[n_near:] * g ** ((stations[n_near:] - s_ref) / self._step_len)))
-            future += far * g ** ((s_ref - s_cell) / self._step_len)
+        s_ref = float(s_cell.min())
+        per_cell = g ** ((s_ref - s_cell) / self._step_len)
+        per_wp = values_all * g ** ((stations - s_ref) / self._step_len)
+        u_rows = padded.u_centres
+        per_row = (u_rows[:, None] < uv[None, :, 0] - 1e-9).astype(float) @ per_wp[:n_near]
+        per_row += per_wp[n_near:].sum()
+        future = per_cell * np.repeat(per_row, padded.n_cross)
+        u_cell = np.repeat(u_rows, padded.n_cross)
         terminal = (
             rw.safe_step * G(n_rem)
             + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
