@@ -15,6 +15,7 @@ from tvpomdp_hil.evidence import (
     EvidenceConfig,
     clipped_gaussian_mass,
     course_likelihoods,
+    heading_settle_time_s,
     nominal_posterior,
     wrap_angle,
 )
@@ -127,7 +128,7 @@ def test_course_std_matches_analytic_and_empirical_spread(speed: float, seconds:
 
 
 def test_turn_transient_is_left_out_of_the_fit() -> None:
-    cfg = EvidenceConfig(yaw_rate_max_rad_s=30 * DEG, settle_margin_s=0.5)
+    cfg = EvidenceConfig(yaw_rate_max_rad_s=30 * DEG, settle_margin_s=0.5, heading_gain_per_s=None)
     ev = CourseEvidence(cfg)
     rng = np.random.default_rng(2)
     ev.start_step(0.0, 0.0, 2.0)
@@ -140,6 +141,18 @@ def test_turn_transient_is_left_out_of_the_fit() -> None:
     second = ev.finish_step(20.0)
     assert second.n_fixes == 66  # t >= 10 + 90°/(30°/s) + 0.5 s = 13.5 s
     assert second.fit_span_s == pytest.approx(6.5)
+
+
+def test_settle_time_of_a_heading_p_loop() -> None:
+    w, tol = 30 * DEG, 0.5 * DEG
+    # saturated from 90 deg down to the knee w/k = 30 deg (2 s), then e^{-t}: ln(30/0.5) s
+    assert heading_settle_time_s(90 * DEG, w, 1.0, tol) == pytest.approx(2.0 + math.log(60.0))
+    assert heading_settle_time_s(-6 * DEG, w, 1.0, tol) == pytest.approx(math.log(12.0))
+    assert heading_settle_time_s(0.2 * DEG, w, 1.0, tol) == 0.0
+    assert heading_settle_time_s(90 * DEG, w, None, tol) == pytest.approx(3.0)
+    ev = CourseEvidence(EvidenceConfig(yaw_rate_max_rad_s=w, heading_gain_per_s=2.0, settle_margin_s=0.25))
+    ev.start_step(0.0, 0.0, 1.0)
+    assert ev.settle_time_s(40 * DEG) == pytest.approx(25 / 30 + math.log(15 / 3) / 2.0 + 0.25)  # ε = 3° default
 
 
 # -- rejection ------------------------------------------------------------------------------------

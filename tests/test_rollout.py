@@ -103,20 +103,37 @@ def test_evidence_is_calibrated(usv) -> None:
 
 
 def test_residuals_are_normalised_with_turns() -> None:
-    """Course offsets up to ±90° make turns of up to 180°: the fit must leave the transient out."""
+    """Course offsets up to ±60° make turns of up to 120°: the fit must leave the transient out."""
     profile, sc = load_profile("usv"), load_scenario("usv-s1")
-    runs = _many(profile, constant(0.5), sc.mission, 8, steps=40, course_offsets_rad=np.arange(-90, 91, 30) * DEG)
+    offsets = np.arange(-60, 61, 30) * DEG
+    runs = _many(profile, constant(0.5), sc.mission, 8, steps=40, course_offsets_rad=offsets)
     u = np.concatenate([r.usable for r in runs])
     res = np.concatenate([(r.residual - r.theta)[r.usable] / r.sigma[r.usable] for r in runs])
-    assert u.mean() > 0.99
+    assert u.mean() > 0.8  # a turn of 120° leaves ~2 s of a 10 s step: too short a fit, rejected
+    reasons = {why.split(" ")[0] for r in runs for why in r.reasons if why}
+    assert reasons <= {"fitted", "6", "7", "8", "9"}, reasons
     assert res.std() == pytest.approx(1.0, abs=0.1)
     assert abs(res.mean()) < 0.15
     # with the transient in the fit (an infinitely fast turn assumed) the residuals blow up
-    cfg = EvidenceConfig.from_profile(profile, yaw_rate_max_rad_s=1e9, settle_margin_s=0.0)
-    bad = _many(profile, constant(0.5), sc.mission, 4, steps=40, course_offsets_rad=np.arange(-90, 91, 30) * DEG,
-                evidence_config=cfg)
+    cfg = EvidenceConfig.from_profile(profile, heading_gain_per_s=None, yaw_rate_max_rad_s=1e9, settle_margin_s=0.0)
+    bad = _many(profile, constant(0.5), sc.mission, 4, steps=40, course_offsets_rad=offsets, evidence_config=cfg)
     res_bad = np.concatenate([(r.residual - r.theta)[r.usable] / r.sigma[r.usable] for r in bad])
     assert np.nanstd(res_bad) > 2.0
+
+
+def test_heading_response_is_the_p_loop_solution() -> None:
+    from tvpomdp_hil.rollout import heading_response
+
+    w = 30 * DEG
+    t = np.arange(0, 8.0, 0.001)
+    exact = heading_response(0.0, 90 * DEG, t, w, 1.0)
+    psi, euler = 0.0, []  # fine Euler integration of psi' = clip(k e, ±w)
+    for _ in t:
+        euler.append(psi)
+        psi += 0.001 * float(np.clip(1.0 * (90 * DEG - psi), -w, w))
+    assert np.max(np.abs(exact - np.array(euler))) < 1e-3
+    assert heading_response(0.0, -20 * DEG, np.array([0.0]), w, None)[0] == pytest.approx(0.0)
+    assert heading_response(0.0, -20 * DEG, np.array([1.0]), w, None)[0] == pytest.approx(-20 * DEG)
 
 
 def test_zero_thrust_steps_carry_no_evidence(usv) -> None:

@@ -19,16 +19,24 @@ The evidence of a step
        step fit only by carrying the previous step's course into this one, which mixes outcomes.
     2. *Step fit.* The course over ground ``χ`` of the step is the direction of a least-squares
        straight-line fit ``p(t) = p₀ + v t`` of the step's accepted fixes (running sums, O(1) per
-       fix). Fixes of the turn transient are left out: the autopilot slews its heading at most at
-       ``yaw_rate_max``, so after a course change of ``Δ`` the first ``|Δ|/yaw_rate_max + margin``
-       seconds describe the turn, not the new course (with course offsets of up to ±90° and the
-       transient kept in, the normalised residuals of the USV have a spread of 5 instead of 1).
-       Speed changes (thrust lag) move the fixes along the line only and do not bias the direction. With fixes of white noise ``σ`` at times
-       ``t_k``, ``var(v_e) = var(v_n) = σ_v² = σ² / Σ(t_k − t̄)²``; the cross-track part of that error
+       fix). Fixes of the turn transient are left out. The autopilot's heading loop is modelled as
+       ArduPilot's: turn rate ``= clip(k·e, ±yaw_rate_max)`` for a heading error ``e`` (gain ``k``
+       1/s, ``ATC_STR_ANG_P``-like). After a course change ``Δ`` the error falls linearly at
+       ``yaw_rate_max`` down to ``yaw_rate_max/k``, then decays as ``e^{−k t}``; the fit starts once
+       it is below ``heading_tolerance`` ``ε``, plus ``settle_margin`` for the rate lag:
+       ``t_settle = max(0, |Δ| − ω/k)/ω + ln(max(1, min(|Δ|, ω/k)/ε))/k + margin``. The error left
+       at the start of a fit of length ``L`` bends the course by only ``≈ 6 ε/(k L)²`` (the tail's
+       lateral offset ``v ε/k`` sits at the start of the window), so ``ε = 3°`` costs 0.3° of bias
+       for the USV while keeping most fixes: on mission-following USV rollouts ``ε`` = 0.5°, 3°, 5°
+       leave 75, 90, 93 fixes per step and information ``η`` = 0.51, 0.60, 0.61, all calibrated
+       (normalised residual spread 1.00 ± 0.01). With course offsets of up to ±90° and the transient
+       kept in, the normalised residuals of the USV spread 5 times wider than they should.
+       Speed changes (thrust lag) move the fixes along the line only and do not bias the
+       direction. With fixes of white noise ``σ`` at times ``t_k``, ``var(v_e) = var(v_n) = σ_v² = σ² / Σ(t_k − t̄)²``; the cross-track part of that error
        turns the course, so ``σ_χ = sqrt((σ_v/|v|)² + σ_c²)`` (``σ_c`` an optional course-keeping
        noise of the autopilot, 0 in the pure model). For ``n`` fixes evenly over ``L`` seconds,
-       ``σ_χ ≈ σ √(12/n) / (|v| L)``: ~1.2° for the USV at 2.5 m/s over 10 s, ~2.6° for the rover at
-       0.22 m/s over 30 s.
+       ``σ_χ ≈ σ √(12/n) / (|v| L)``: 1.3° for the USV at 2.5 m/s over 10 s, 2.6° for the rover at
+       0.22 m/s over 30 s (measured figures and the information per step: :mod:`tvpomdp_hil.rollout`).
     3. *Residual.* ``δ = wrap(χ − χ_cmd)`` against the course commanded for the step.
     4. *Likelihoods.* ``ℓ_nom = N(δ; 0, σ_χ²)`` and ``ℓ_dev = ∫ N(δ; θ, σ_χ²) p(θ) dθ`` over the
        clipped (or, optionally, truncated) Gaussian, in closed form: the Gaussian part is a product
@@ -85,6 +93,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.special import ndtr
 
 __all__ = [
+    "DEFAULT_HEADING_GAIN",
     "CourseEvidence",
     "EvidenceConfig",
     "FixResult",
@@ -92,11 +101,16 @@ __all__ = [
     "TrackEstimate",
     "clipped_gaussian_mass",
     "course_likelihoods",
+    "heading_settle_time_s",
     "nominal_posterior",
     "wrap_angle",
 ]
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+#: Heading-loop P gain (1/s) by frame, as the bundled SITL's autopilot steers (ArduPilot-like
+#: ``ATC_STR_ANG_P``); the vehicle profiles carry no such field yet.
+DEFAULT_HEADING_GAIN: dict[str, float] = {"boat": 1.0, "rover": 2.0}
 
 
 def wrap_angle(a: float) -> float:
@@ -144,6 +158,22 @@ def course_likelihoods(
     return l_nom, l_dev
 
 
+def heading_settle_time_s(
+    turn_rad: float, yaw_rate_max_rad_s: float, gain_per_s: float | None, tolerance_rad: float
+) -> float:
+    """Seconds until a heading loop ``rate = clip(k e, ±ω)`` brings an error ``turn_rad`` below ``tolerance_rad``.
+
+    ``gain_per_s`` None: a pure slew at ``ω`` (``|turn|/ω``).
+    """
+    turn = abs(turn_rad)
+    w = yaw_rate_max_rad_s
+    if gain_per_s is None:
+        return turn / w
+    knee = w / gain_per_s  # below this error the loop is linear
+    saturated = max(0.0, turn - knee) / w
+    return saturated + math.log(max(1.0, min(turn, knee) / tolerance_rad)) / gain_per_s
+
+
 def nominal_posterior(likelihood: np.ndarray, prior_nominal: float | np.ndarray) -> np.ndarray:
     """``P(nominal | evidence)`` for likelihood pairs ``(…, 2)`` under the prior ``T``."""
     lk = np.asarray(likelihood, dtype=float)
@@ -156,7 +186,8 @@ class EvidenceConfig:
     """Parameters of the GPS → evidence map (SI units).
 
     ``gps_sigma_m``/``gps_rate_hz``: fix noise per axis and nominal rate; ``deviation_sigma_rad``,
-    ``clip_rad``, ``deviation_kind``: the deviation law; ``yaw_rate_max_rad_s`` and
+    ``clip_rad``, ``deviation_kind``: the deviation law; ``yaw_rate_max_rad_s``,
+    ``heading_gain_per_s`` (None: a pure slew at the rate limit), ``heading_tolerance_rad`` and
     ``settle_margin_s``: the turn transient left out of the fit; ``max_speed_mps``: the jump gate;
     ``accel_sigma_mps2``: white-acceleration noise of the track filter; ``course_noise_rad``:
     course-keeping noise of the autopilot added to ``σ_χ`` in quadrature (0 for the pure model);
@@ -171,6 +202,8 @@ class EvidenceConfig:
     clip_rad: float = math.radians(10.0)
     deviation_kind: str = "clipped"
     yaw_rate_max_rad_s: float = math.radians(30.0)
+    heading_gain_per_s: float | None = 1.0
+    heading_tolerance_rad: float = math.radians(3.0)
     settle_margin_s: float = 0.5
     max_speed_mps: float = 2.5
     accel_sigma_mps2: float = 0.5
@@ -191,6 +224,7 @@ class EvidenceConfig:
             deviation_sigma_rad=profile.disturbance.sigma_rad,
             clip_rad=profile.disturbance.clip_rad,
             yaw_rate_max_rad_s=profile.dynamics.yaw_rate_max_rad_s,
+            heading_gain_per_s=DEFAULT_HEADING_GAIN.get(profile.frame, 1.0),
             max_speed_mps=profile.dynamics.max_speed_mps,
         )
         kw.update(overrides)
@@ -410,8 +444,11 @@ class CourseEvidence:
             if est is None or est.speed_mps < self.config.min_speed_mps:
                 return self.config.settle_margin_s
             prev = est.course_rad
-        turn = abs(wrap_angle(commanded_course_rad - prev))
-        return turn / self.config.yaw_rate_max_rad_s + self.config.settle_margin_s
+        c = self.config
+        turn = wrap_angle(commanded_course_rad - prev)
+        return heading_settle_time_s(turn, c.yaw_rate_max_rad_s, c.heading_gain_per_s, c.heading_tolerance_rad) + (
+            c.settle_margin_s
+        )
 
     def start_step(self, t_s: float, commanded_course_rad: float, commanded_speed_mps: float) -> None:
         """Open a decision step at ``t_s`` with the course (rad, ENU) and speed (m/s) held during it."""

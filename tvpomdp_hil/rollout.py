@@ -9,9 +9,11 @@ What is simulated (SI units, ENU, ``t = 0`` at arming, decision step ``L`` secon
 - *Disturbance.* One outcome per step: nominal with probability ``T(t_k)`` (``t_k`` the step's
   start), otherwise the ground track is rotated by ``θ ~ N(0, σ_d²)`` clipped to ``±clip`` for the
   whole step. The heading is not rotated.
-- *Kinematics* at the GPS rate: heading slews toward the commanded course at ``yaw_rate_max``,
-  speed follows the command through a first-order lag (``accel_time_constant_s``), ground velocity =
-  speed · R(θ) · (cos ψ, sin ψ).
+- *Kinematics* at the GPS rate: the heading follows the commanded course through an ArduPilot-like
+  loop, turn rate ``= clip(k·e, ±yaw_rate_max)`` (``k`` from
+  :data:`~tvpomdp_hil.evidence.DEFAULT_HEADING_GAIN`, solved exactly between fixes; ``k = None``:
+  a pure slew), speed follows the command through a first-order lag (``accel_time_constant_s``),
+  ground velocity = speed · R(θ) · (cos ψ, sin ψ).
 - *Fixes:* true position + ``N(0, σ² I)``, fed to :class:`~tvpomdp_hil.evidence.CourseEvidence`.
 
 Everything random comes from the ``numpy.random.Generator`` passed in, in a fixed order, so the
@@ -45,12 +47,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .evidence import CourseEvidence, EvidenceConfig, StepEvidence, wrap_angle
+from .evidence import DEFAULT_HEADING_GAIN, CourseEvidence, EvidenceConfig, StepEvidence, wrap_angle
 from .missions import Mission
 from .profiles import VehicleProfile
 from .schedules import Schedule
 
-__all__ = ["Rollout", "default_steps", "rollout", "step_information"]
+__all__ = ["Rollout", "default_steps", "heading_response", "rollout", "step_information"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,24 @@ def default_steps(schedule: Schedule, step_s: float) -> int:
     return max(1, int(math.ceil((schedule.end_s - max(schedule.start_s, 0.0)) / step_s - 1e-9)))
 
 
+def heading_response(
+    heading_rad: float, command_rad: float, t_s: np.ndarray, yaw_rate_max_rad_s: float, gain_per_s: float | None
+) -> np.ndarray:
+    """Heading (rad) at times ``t_s`` after commanding ``command_rad``: exact solution of
+    ``ψ' = clip(k·wrap(cmd − ψ), ±ω)`` (a pure slew at ``ω`` when ``gain_per_s`` is None)."""
+    err0 = wrap_angle(command_rad - heading_rad)
+    a, sign, w = abs(err0), math.copysign(1.0, err0), yaw_rate_max_rad_s
+    t = np.asarray(t_s, dtype=float)
+    if gain_per_s is None:
+        err = np.maximum(a - w * t, 0.0)
+    else:
+        knee = w / gain_per_s
+        t1 = max(0.0, a - knee) / w
+        start = min(a, knee)
+        err = np.where(t <= t1, a - w * t, start * np.exp(-gain_per_s * np.maximum(t - t1, 0.0)))
+    return command_rad - sign * err
+
+
 def _path(mission: Mission) -> np.ndarray:
     """Waypoints with a far point appended along the last leg, so guidance runs on past the goal."""
     wps = np.asarray(mission.waypoints, dtype=float)
@@ -103,12 +123,15 @@ def rollout(
     gps_sigma_m: float | None = None,
     gps_rate_hz: float | None = None,
     evidence_config: EvidenceConfig | None = None,
+    heading_model: str = "p-loop",
 ) -> Rollout:
     """Roll the pure model forward ``steps`` decision steps of ``step_s`` seconds (see module doc).
 
     ``speed_mps`` defaults to the profile's fastest action; each step's course offset is drawn
     uniformly from ``course_offsets_rad`` (default: none, follow the mission). ``step_s`` defaults to
     the profile's decision step, ``steps`` to the schedule's span, GPS σ/rate to the profile's.
+    ``heading_model``: ``"p-loop"`` (the autopilot's heading loop) or ``"slew"`` (turn at the rate
+    limit, then hold). The evidence config defaults to the profile's, with the same heading model.
     """
     step_s = float(step_s or profile.decision_step_s)
     sigma = float(profile.gps.sigma_m if gps_sigma_m is None else gps_sigma_m)
@@ -121,7 +144,12 @@ def rollout(
             f"bad rollout arguments: steps={steps}, step_s={step_s}, gps rate={rate}, sigma={sigma}, "
             f"speed={speed_cmd}, offsets={offsets.size}"
         )
-    cfg = evidence_config or EvidenceConfig.from_profile(profile, gps_sigma_m=max(sigma, 1e-6), gps_rate_hz=rate)
+    if heading_model not in ("p-loop", "slew"):
+        raise ValueError(f"heading_model must be 'p-loop' or 'slew', got {heading_model!r}")
+    gain = DEFAULT_HEADING_GAIN.get(profile.frame, 1.0) if heading_model == "p-loop" else None
+    cfg = evidence_config or EvidenceConfig.from_profile(
+        profile, gps_sigma_m=max(sigma, 1e-6), gps_rate_hz=rate, heading_gain_per_s=gain
+    )
     dist = profile.disturbance
     dyn = profile.dynamics
     ticks = max(1, int(round(step_s * rate)))
@@ -166,8 +194,7 @@ def rollout(
             heading = course
         ev.start_step(float(t_k[k]), course, speed_cmd)
 
-        turn = wrap_angle(course - heading)
-        psi = heading + math.copysign(1.0, turn) * np.minimum(abs(turn), dyn.yaw_rate_max_rad_s * j * dt)
+        psi = heading_response(heading, course, j * dt, dyn.yaw_rate_max_rad_s, gain)
         spd = speed_cmd + (speed - speed_cmd) * lag
         chi = psi + theta
         vel = spd[:, None] * np.column_stack([np.cos(chi), np.sin(chi)])
