@@ -19,17 +19,18 @@ What is simulated (SI units, ENU, ``t = 0`` at arming, decision step ``L`` secon
 Everything random comes from the ``numpy.random.Generator`` passed in, in a fixed order, so the
 same seed gives bit-identical arrays.
 
-Measured (``σ = 1.5 m`` at 10 Hz, ``T = 0.5``, 800 steps per row; ``η`` is the Fisher information
+Measured (``σ = 1.5 m`` at 10 Hz, ``T = 0.5``, 800 mission-following steps per row, turn
+transients left out; ``η`` is the Fisher information
 about ``T`` one step carries, as a fraction of a step whose outcome is seen directly,
 :func:`step_information`):
 
 =================  ======  =====================  ======  ==================================
 vehicle, speed     step    σ_χ reported/measured  η       note
 =================  ======  =====================  ======  ==================================
-USV 2.50 m/s       10 s    1.31° / 1.36°          0.61    σ_d = 10°, clip 10°
-USV 1.64 m/s       10 s    2.00° / 2.03°          0.49
-USV 0.94 m/s       10 s    3.44° / 3.56°          0.29    slowest non-zero thrust (5 N)
-rover 0.22 m/s     30 s    2.66° / 2.63°          0.19    σ_d = 5°: half the slips are < 3.4°
+USV 2.50 m/s       10 s    1.40° / 1.45°          0.60    σ_d = 10°, clip 10°
+USV 1.64 m/s       10 s    2.05° / 2.15°          0.47
+USV 0.94 m/s       10 s    3.51° / 3.70°          0.27    slowest non-zero thrust (5 N)
+rover 0.22 m/s     30 s    2.67° / 2.67°          0.19    σ_d = 5°: half the slips are < 3.4°
 rover 0.22 m/s     60 s    0.93° / 0.98°          0.51    needs a 60 s disturbance period
 =================  ======  =====================  ======  ==================================
 
