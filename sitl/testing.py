@@ -1,10 +1,11 @@
-"""Run a SITL in its own process for tests and experiments (no pymavlink here).
+"""Run a SITL in its own process for tests and experiments, and talk to it as a pymavlink GCS.
 
 >>> with SitlProcess(["--vehicle", "usv", "--speedup", "5"]) as sitl:   # doctest: +SKIP
 ...     url = sitl.tcp_url   # "tcp:127.0.0.1:PORT", ready for mavutil.mavlink_connection
 
 The process binds ephemeral ports (``tcpin:127.0.0.1:0`` unless ``--link`` is given) and the links it
-printed are parsed; it is killed on exit, whatever happens.
+printed are parsed; it is killed on exit, whatever happens. :class:`Gcs` is a small pymavlink
+ground station (imported lazily: the SITL process itself never loads ``mavutil``).
 """
 
 from __future__ import annotations
@@ -14,9 +15,11 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
+
+from .mavlink import mavlink
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -98,3 +101,102 @@ class SitlProcess:
 
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
         self.stop()
+
+
+class Gcs:
+    """A pymavlink GCS (sysid 255/190) that keeps sending heartbeats at 1 Hz of *simulated* time."""
+
+    def __init__(self, url: str, speedup: float = 1.0, sysid: int = 255) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil  # the test side only; the SITL itself never uses mavutil
+
+        self.m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="ardupilotmega")
+        self.hb_period = 1.0 / speedup
+        self._last_hb = 0.0
+        self.last_hb_sim_s = 0.0
+        self.heartbeats = True
+        self.boot_ms = 0
+        self.texts: list[tuple[int, str]] = []  # reassembled from chunks
+        self._chunks: dict[int, list[str]] = {}
+
+    def close(self) -> None:
+        self.m.close()
+
+    def pump(self, timeout: float = 0.05) -> mavlink.MAVLink_message | None:
+        now = time.monotonic()
+        if self.heartbeats and now - self._last_hb >= self.hb_period:
+            self._last_hb = now
+            self.m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+            self.last_hb_sim_s = self.sim_s()
+        msg = self.m.recv_match(blocking=True, timeout=timeout)
+        if msg is None:
+            return None
+        if msg.get_type() == "BAD_DATA":
+            return None
+        ms = getattr(msg, "time_boot_ms", None)
+        if ms is not None and msg.get_srcSystem() == 1:
+            self.boot_ms = max(self.boot_ms, int(ms))
+        if msg.get_type() == "STATUSTEXT":
+            if msg.id == 0:
+                self.texts.append((msg.severity, msg.text))
+            else:
+                parts = self._chunks.setdefault(msg.id, [])
+                parts.append(msg.text)
+                if len(msg.text) < 50:
+                    self.texts.append((msg.severity, "".join(self._chunks.pop(msg.id))))
+        return msg
+
+    def wait(self, pred: Callable[[mavlink.MAVLink_message], bool] | str, timeout: float = 10.0,
+             each: Callable[[], None] | None = None) -> mavlink.MAVLink_message:
+        """First message satisfying ``pred`` (or of type ``pred``) within ``timeout`` wall seconds."""
+        test = (lambda m: m.get_type() == pred) if isinstance(pred, str) else pred
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if each is not None:
+                each()
+            m = self.pump()
+            if m is not None and test(m):
+                return m
+        raise AssertionError(f"timed out waiting for {pred}")
+
+    def fine_clock(self) -> None:
+        """SYSTEM_TIME at 10 Hz, so :meth:`sim_s` resolves 0.1 s of simulated time."""
+        assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 100_000) == 0
+        self.wait("SYSTEM_TIME", 5)
+
+    def sim_s(self) -> float:
+        return self.boot_ms / 1000.0
+
+    def command(self, cmd: int, *p: float, timeout: float = 5.0) -> int:
+        params = list(p) + [0.0] * (7 - len(p))
+        self.m.mav.command_long_send(1, 1, cmd, 0, *params)
+        ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout)
+        return int(ack.result)
+
+    def set_mode(self, mode: int) -> int:
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode)
+
+    def heartbeat(self, pred: Callable[[mavlink.MAVLink_message], bool], timeout: float = 10.0) -> mavlink.MAVLink_message:
+        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and pred(m), timeout)
+
+    def wait_ready(self) -> None:
+        self.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 15)
+
+    def text(self, needle: str, timeout: float = 10.0, each: Callable[[], None] | None = None) -> tuple[int, str]:
+        """The next (severity, text) containing ``needle`` (chunked texts reassembled)."""
+        start = len(self.texts)
+        found: list[tuple[int, str]] = []
+
+        def hit(m: mavlink.MAVLink_message) -> bool:
+            found.extend(t for t in self.texts[start:] if needle in t[1])
+            return bool(found)
+
+        self.wait(hit, timeout, each)
+        return found[0]
+
+    def set_param(self, name: str, value: float, ptype: int = mavlink.MAV_PARAM_TYPE_REAL32) -> mavlink.MAVLink_message:
+        self.m.mav.param_set_send(1, 1, name.encode(), value, ptype)
+        return self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 5)
+
+    def velocity(self, vn: float, ve: float, mask: int = 0x0DE7) -> None:
+        self.m.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)

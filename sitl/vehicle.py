@@ -94,7 +94,7 @@ class VehicleSim:
         self.autopilot = Autopilot(self.params, limits, cfg.boot)
         self.disturbance = DisturbanceProcess(cfg.seed, scen.schedule, 10.0, DeviationSpec(0.1, 0.1))
         self.gps_rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([cfg.seed, STREAM_GPS])))
-        self.nav = NavFilter(gamma=0.02)
+        self.nav = NavFilter()
         self.now_us = 0
         self.actuation = Actuation()
         self.fix: GpsFix | None = None  # latest fix (None before the receiver has one)
@@ -171,14 +171,13 @@ class VehicleSim:
         """Advance simulated time by one tick (20 ms)."""
         dt = TICK_US * 1e-6
         self._update_period()
-        old = self.state
         if self.is_boat:
-            new = boat_step(old, self.actuation, self.environment(), self.boat_params, dt)
+            new = boat_step(self.state, self.actuation, self.environment(), self.boat_params, dt)
         else:
-            new = rover_step(old, self.actuation, self.environment(), self.rover_params, dt)
+            new = rover_step(self.state, self.actuation, self.environment(), self.rover_params, dt)
         self.state = new
         if self.nav.initialised:
-            self.nav.predict(dt, (new.vn_mps - old.vn_mps) / dt, (new.ve_mps - old.ve_mps) / dt)
+            self.nav.predict(dt, new.speed_mps * math.cos(new.yaw_rad), new.speed_mps * math.sin(new.yaw_rad))
         self.now_us += TICK_US
         if self.now_us >= self._next_fix_us:
             self._take_fix()

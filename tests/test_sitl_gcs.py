@@ -10,7 +10,7 @@ import math
 import os
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 
@@ -18,108 +18,12 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from sitl.params import EXTRA_PARAMS  # noqa: E402
-from sitl.testing import SitlProcess  # noqa: E402
+from sitl.testing import Gcs, SitlProcess  # noqa: E402
 
 mavutil.set_dialect("ardupilotmega")
 mavlink = mavutil.mavlink
 N_PARAMS = 1235 + len(EXTRA_PARAMS)
 SPEEDUP = 10.0
-
-
-class Gcs:
-    """A pymavlink GCS (sysid 255/190) that keeps sending heartbeats at 1 Hz of *simulated* time."""
-
-    def __init__(self, url: str, speedup: float = SPEEDUP, sysid: int = 255) -> None:
-        self.m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="ardupilotmega")
-        self.hb_period = 1.0 / speedup
-        self._last_hb = 0.0
-        self.last_hb_sim_s = 0.0
-        self.heartbeats = True
-        self.boot_ms = 0
-        self.texts: list[tuple[int, str]] = []  # reassembled from chunks
-        self._chunks: dict[int, list[str]] = {}
-
-    def close(self) -> None:
-        self.m.close()
-
-    def pump(self, timeout: float = 0.05) -> mavlink.MAVLink_message | None:
-        now = time.monotonic()
-        if self.heartbeats and now - self._last_hb >= self.hb_period:
-            self._last_hb = now
-            self.m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
-            self.last_hb_sim_s = self.sim_s()
-        msg = self.m.recv_match(blocking=True, timeout=timeout)
-        if msg is None:
-            return None
-        if msg.get_type() == "BAD_DATA":
-            return None
-        ms = getattr(msg, "time_boot_ms", None)
-        if ms is not None and msg.get_srcSystem() == 1:
-            self.boot_ms = max(self.boot_ms, int(ms))
-        if msg.get_type() == "STATUSTEXT":
-            if msg.id == 0:
-                self.texts.append((msg.severity, msg.text))
-            else:
-                parts = self._chunks.setdefault(msg.id, [])
-                parts.append(msg.text)
-                if len(msg.text) < 50:
-                    self.texts.append((msg.severity, "".join(self._chunks.pop(msg.id))))
-        return msg
-
-    def wait(self, pred: Callable[[mavlink.MAVLink_message], bool] | str, timeout: float = 10.0,
-             each: Callable[[], None] | None = None) -> mavlink.MAVLink_message:
-        """First message satisfying ``pred`` (or of type ``pred``) within ``timeout`` wall seconds."""
-        test = (lambda m: m.get_type() == pred) if isinstance(pred, str) else pred
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if each is not None:
-                each()
-            m = self.pump()
-            if m is not None and test(m):
-                return m
-        raise AssertionError(f"timed out waiting for {pred}")
-
-    def fine_clock(self) -> None:
-        """SYSTEM_TIME at 10 Hz, so :meth:`sim_s` resolves 0.1 s of simulated time."""
-        assert self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 100_000) == 0
-        self.wait("SYSTEM_TIME", 5)
-
-    def sim_s(self) -> float:
-        return self.boot_ms / 1000.0
-
-    def command(self, cmd: int, *p: float, timeout: float = 5.0) -> int:
-        params = list(p) + [0.0] * (7 - len(p))
-        self.m.mav.command_long_send(1, 1, cmd, 0, *params)
-        ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout)
-        return int(ack.result)
-
-    def set_mode(self, mode: int) -> int:
-        return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode)
-
-    def heartbeat(self, pred: Callable[[mavlink.MAVLink_message], bool], timeout: float = 10.0) -> mavlink.MAVLink_message:
-        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and pred(m), timeout)
-
-    def wait_ready(self) -> None:
-        self.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 15)
-
-    def text(self, needle: str, timeout: float = 10.0, each: Callable[[], None] | None = None) -> tuple[int, str]:
-        """The next (severity, text) containing ``needle`` (chunked texts reassembled)."""
-        start = len(self.texts)
-        found: list[tuple[int, str]] = []
-
-        def hit(m: mavlink.MAVLink_message) -> bool:
-            found.extend(t for t in self.texts[start:] if needle in t[1])
-            return bool(found)
-
-        self.wait(hit, timeout, each)
-        return found[0]
-
-    def set_param(self, name: str, value: float, ptype: int = mavlink.MAV_PARAM_TYPE_REAL32) -> mavlink.MAVLink_message:
-        self.m.mav.param_set_send(1, 1, name.encode(), value, ptype)
-        return self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 5)
-
-    def velocity(self, vn: float, ve: float, mask: int = 0x0DE7) -> None:
-        self.m.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +35,7 @@ def rover() -> Iterator[SitlProcess]:
 
 @pytest.fixture
 def gcs(rover: SitlProcess) -> Iterator[Gcs]:
-    g = Gcs(rover.tcp_url)
+    g = Gcs(rover.tcp_url, speedup=SPEEDUP)
     g.fine_clock()
     try:
         yield g
@@ -226,7 +130,8 @@ def test_velocity_setpoint_drives_rover_then_guided_timeout_stops_it(gcs: Gcs) -
     d_east = (st.lng - lon0) * 1e-7 * 111_000 * math.cos(math.radians(40.11))
     assert d_east > 2.5 and abs(d_north) < 0.3 * d_east + 1.0
     hud = gcs.wait("VFR_HUD", 3)
-    assert 0.15 < hud.groundspeed < 0.25
+    assert 0.18 < hud.airspeed < 0.22  # wheel speed; groundspeed is the EKF's, noisy at 0.2 m/s
+    assert hud.groundspeed < 0.5
     # stop sending: the target expires 3 s of simulated time after the last one
     gcs.wait("SYSTEM_TIME", 3)
     gcs.velocity(0.0, 0.2)
@@ -234,7 +139,7 @@ def test_velocity_setpoint_drives_rover_then_guided_timeout_stops_it(gcs: Gcs) -
     txt = gcs.text("target not received last 3secs, stopping", 10)
     assert txt == (mavlink.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
     assert 2.8 <= gcs.sim_s() - t_last <= 3.6
-    gcs.wait(lambda m: m.get_type() == "VFR_HUD" and m.groundspeed < 0.03, 10)
+    gcs.wait(lambda m: m.get_type() == "VFR_HUD" and m.airspeed < 0.03, 10)
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
     gcs.text("Throttle disarmed", 5)
 
@@ -333,7 +238,7 @@ def test_malformed_bytes_and_disconnects_do_not_kill_it(rover: SitlProcess, gcs:
     u.close()
     hb1 = gcs.heartbeat(lambda m: True)
     assert hb1 is not None
-    other = Gcs(rover.url("udpin"))  # a second client on another link sees the vehicle too
+    other = Gcs(rover.url("udpin"), speedup=SPEEDUP)  # a second client on another link sees the vehicle too
     try:
         assert other.heartbeat(lambda m: True).autopilot == 3
     finally:
@@ -347,7 +252,7 @@ def test_malformed_bytes_and_disconnects_do_not_kill_it(rover: SitlProcess, gcs:
 @pytest.mark.timeout(60)
 def test_prearm_failure_without_gps_then_force_arm() -> None:
     with SitlProcess(["--vehicle", "turtlebot", "--speedup", "10", "--param", "SIM_GPS1_ENABLE=0", "--max-wall-s", "40"]) as s:
-        g = Gcs(s.tcp_url)
+        g = Gcs(s.tcp_url, speedup=10.0)
         try:
             g.heartbeat(lambda m: m.custom_mode == 0)
             g.wait(lambda m: g.sim_s() > 6.0, 10)
