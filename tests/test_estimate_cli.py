@@ -38,10 +38,11 @@ def test_json_output_has_every_estimator() -> None:
 
 
 def test_table_output_and_selection(capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["estimate", "--schedule", "rover-s2", "--seeds", "2", "--steps", "4", "--estimators", "window,classical"])
+    rc = main(["estimate", "--schedule", "rover-s2", "--seeds", "2", "--steps", "4", "--estimators", "window,classical",
+               "--oracle"])  # fmt: skip
     out = capsys.readouterr().out
     assert rc == 0
-    assert "vehicle turtlebot" in out and "MAE" in out
+    assert "vehicle turtlebot" in out and "MAE" in out and "outcomes seen" in out
     rows = [ln.split()[0] for ln in out.splitlines()[4:]]
     assert sorted(rows) == ["classical", "window"]
 
@@ -53,9 +54,11 @@ def test_same_seeds_same_numbers(capsys: pytest.CaptureFixture[str]) -> None:
     main(args)
     b = json.loads(capsys.readouterr().out)
     assert a == b
-    main([*args, "--set", "mpse.window=5"])
+    main([*args, "--set", "mpse.window=5", "--oracle"])
     c = json.loads(capsys.readouterr().out)
     assert c["overrides"] == {"mpse": {"window": 5}}
+    assert 0.0 <= c["estimators"]["bocpd"]["mae_oracle_mean"] <= 1.0
+    assert c["estimators"]["bocpd"]["mae_mean"] == a["estimators"]["bocpd"]["mae_mean"]
 
 
 def test_schedule_only_file_needs_a_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

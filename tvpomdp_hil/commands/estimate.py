@@ -55,6 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--set", action="append", default=[], metavar="NAME.PARAM=VALUE",
         help="override an estimator parameter, e.g. --set mpse.window=60 (repeatable)",
     )  # fmt: skip
+    parser.add_argument(
+        "--oracle", action="store_true",
+        help="also run every estimator on the true outcomes (one-hot evidence): what the GPS evidence costs",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
@@ -143,12 +147,18 @@ def ci95(values: np.ndarray) -> float:
     return float(student_t.ppf(0.975, n - 1) * values.std(ddof=1) / math.sqrt(n))
 
 
-def run_estimator_on(est: Any, ro: Rollout, times: np.ndarray) -> np.ndarray:
-    """Feed the usable steps of ``ro`` to ``est``; return ``T̂`` after each step (carried over gaps)."""
+def run_estimator_on(est: Any, ro: Rollout, times: np.ndarray, *, oracle: bool = False) -> np.ndarray:
+    """Feed the usable steps of ``ro`` to ``est``; return ``T̂`` after each step (carried over gaps).
+
+    ``oracle``: feed every step's true outcome instead (likelihood one-hot, ``z`` 1 or 0).
+    """
     out = np.empty(ro.t.size)
     current = float(np.asarray(est.estimate)[0])
     for k in range(ro.t.size):
-        if ro.usable[k]:
+        if oracle:
+            lk = np.array([0.0, 1.0]) if ro.deviated[k] else np.array([1.0, 0.0])
+            current = float(est.update(float(times[k]), lk, float(lk[0]))[0])
+        elif ro.usable[k]:
             current = float(est.update(float(times[k]), ro.likelihoods[k], float(ro.z[k]))[0])
         out[k] = current
     return out
@@ -165,11 +175,13 @@ def bench(
     prior: float = 0.5,
     time_base: str = "seconds",
     overrides: dict[str, dict[str, Any]] | None = None,
+    oracle: bool = False,
 ) -> dict[str, Any]:
     """Run the bench and return the JSON-ready result (see module doc)."""
     make_estimator, _ = _estimator_factory()
     n_steps = steps or default_steps(setup.schedule, setup.step_s)
     maes: dict[str, list[float]] = {n: [] for n in names}
+    maes_oracle: dict[str, list[float]] = {n: [] for n in names}
     lks, lk_t, usable, sig, dev, true_t = [], [], [], [], [], []
     for i in range(seeds):
         rng = np.random.default_rng([first_seed + i, 0x7E57])
@@ -186,6 +198,10 @@ def bench(
             est = make_estimator(name, setup.schedule.delta_max, (prior, 1.0 - prior), **params)
             t_hat = run_estimator_on(est, ro, times)
             maes[name].append(float(np.mean(np.abs(t_hat - ro.true_T))))
+            if oracle:
+                est = make_estimator(name, setup.schedule.delta_max, (prior, 1.0 - prior), **params)
+                t_hat = run_estimator_on(est, ro, times, oracle=True)
+                maes_oracle[name].append(float(np.mean(np.abs(t_hat - ro.true_T))))
         lks.append(ro.likelihoods[ro.usable])
         lk_t.append(ro.true_T[ro.usable])
         usable.append(ro.usable)
@@ -203,6 +219,10 @@ def bench(
             "mae_std": float(v.std(ddof=1)) if v.size > 1 else math.nan,
             "mae_per_seed": [round(x, 6) for x in v.tolist()],
         }
+        if oracle:
+            w = np.asarray(maes_oracle[name])
+            ests[name]["mae_oracle_mean"] = float(w.mean())
+            ests[name]["mae_oracle_ci95"] = ci95(w)
     return {
         "vehicle": setup.profile.name,
         "schedule": setup.schedule_name,
@@ -214,6 +234,7 @@ def bench(
         "prior": prior,
         "time_base": time_base,
         "overrides": overrides or {},
+        "oracle": oracle,
         "speed_mps": float(setup.profile.speeds.max() if speed_mps is None else speed_mps),
         "gps": {"sigma_m": setup.gps_sigma_m, "rate_hz": setup.gps_rate_hz},
         "evidence": {
@@ -236,10 +257,13 @@ def _table(res: dict[str, Any]) -> str:
         f"deviated {ev['deviated_fraction']:.3f} (expected {ev['expected_deviated_fraction']:.3f})  "
         f"information/step {ev['information_per_step']:.2f} of an observed outcome",
         "",
-        f"{'estimator':<12} {'MAE':>7} {'±95% CI':>8}",
+        f"{'estimator':<12} {'MAE':>7} {'±95% CI':>8}" + (f"  {'MAE if outcomes seen':>21}" if res["oracle"] else ""),
     ]
     for name, e in sorted(res["estimators"].items(), key=lambda kv: kv[1]["mae_mean"]):
-        lines.append(f"{name:<12} {e['mae_mean']:7.4f} {e['mae_ci95']:8.4f}")
+        row = f"{name:<12} {e['mae_mean']:7.4f} {e['mae_ci95']:8.4f}"
+        if res["oracle"]:
+            row += f"  {e['mae_oracle_mean']:12.4f} ± {e['mae_oracle_ci95']:.4f}"
+        lines.append(row)
     return "\n".join(lines)
 
 
@@ -271,7 +295,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.set, known)
     res = bench(
         setup, names, args.seeds, first_seed=args.seed, steps=args.steps, speed_mps=args.speed,
-        prior=args.prior, time_base=args.time_base, overrides=overrides,
+        prior=args.prior, time_base=args.time_base, overrides=overrides, oracle=args.oracle,
     )  # fmt: skip
     if args.json:
         json.dump(_nan_to_none(res), sys.stdout, indent=2)
