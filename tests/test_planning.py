@@ -148,9 +148,9 @@ def test_done_mission_stops() -> None:
 # brute force
 
 
-def _tiny_problem():
+def _tiny_problem(courses_deg=(-30.0, 0.0, 30.0)):
     base = load_profile("turtlebot")
-    acts = tuple(Action(i, 0.22, math.radians(d), f"steer={d:+g}") for i, d in enumerate([-30.0, 0.0, 30.0]))
+    acts = tuple(Action(i, 0.22, math.radians(d), f"steer={d:+g}") for i, d in enumerate(courses_deg))
     p = dataclasses.replace(
         base,
         actions=acts,
@@ -180,9 +180,12 @@ def _seg_dist(q, a, b) -> float:
 
 @pytest.mark.parametrize("start", [(2.0, 0.5), (3.0, 1.5), (4.0, -1.5), (10.0, 0.5), (6.0, 2.5)])
 @pytest.mark.parametrize("T_hat", [1.0, 0.6])
-def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
-    p, m = _tiny_problem()
-    pl = MPSEPlanner(deep_speeds=9, deeper_speeds=9, n_quad=3, n_quad_deep=2, extrapolate=False)
+@pytest.mark.parametrize("variant", ["separate", "shared"])
+def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) -> None:
+    # "shared": courses 10° apart and clip 10°, so deviation nodes coincide with neighbours' moves
+    courses, n_deep = ((-30.0, 0.0, 30.0), 2) if variant == "separate" else ((-10.0, 0.0, 10.0), 1)
+    p, m = _tiny_problem(courses)
+    pl = MPSEPlanner(deep_speeds=9, deeper_speeds=9, n_quad=3, n_quad_deep=n_deep, extrapolate=False)
     pl.reset(m, p)
     tm = pl.tm
     progress = MissionProgress(next_index=1)
@@ -201,7 +204,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat) -> None:
     ph, pw = na + 2 * M, nc + 2 * M
     gamma, H = pl.gamma, pl.horizon
     quad = {0: deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)}
-    quad[1] = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 2)
+    quad[1] = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, n_deep)
     L = 0.22 * 10.0
     wps, vals, r = lay.wps_uv, lay.wp_values, p.reward.radius_m
 

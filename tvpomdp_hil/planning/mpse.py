@@ -13,7 +13,15 @@ import scipy.sparse as sp
 
 from ..belief import GridBelief
 from ..missions import Mission
-from ..model import Grid, LegFrame, Stencil, TransitionModel, deviation_quadrature, waypoint_crossing_rewards
+from ..model import (
+    Grid,
+    LegFrame,
+    Stencil,
+    TransitionModel,
+    deviation_quadrature,
+    splat_stencil,
+    waypoint_crossing_rewards,
+)
 from ..profiles import VehicleProfile
 from ..progress import MissionProgress
 from .base import Decision, reference_bearing
@@ -84,6 +92,64 @@ def _stencil_operator(stencils: list[Stencil], grid: Grid, margin: int) -> sp.cs
     m = sp.csr_matrix((np.concatenate(vals), np.concatenate(cols), np.concatenate(indptr)), shape=shape)
     m.has_sorted_indices = True
     return m
+
+
+@dataclass(frozen=True)
+class _MoveBasis:
+    """The backups' kernels of a set of actions as mixtures of a few shared straight moves.
+
+    Each action's nominal move and each node of its deviation quadrature is a straight move
+    (distance, frame angle); identical moves of different actions — the nominal of one course is a
+    deviation node of its neighbour when the clip is a multiple of the course step — are one row of
+    ``shifts`` (the bilinear split of that move, rows ``(move, cell)``, columns the padded grid).
+    Action ``a`` then is ``Σ_k (T·w_nom[a,k] + (1−T)·w_dev[a,k]) · move[idx[a,k]]``, exactly
+    ``T·N_a + (1−T)·D_a`` of the level's :class:`~tvpomdp_hil.model.TransitionModel`.
+    """
+
+    shifts: sp.csr_matrix
+    n_moves: int
+    idx: np.ndarray  # (A, K) move rows
+    w_nom: np.ndarray  # (A, K)
+    w_dev: np.ndarray  # (A, K)
+
+
+def _move_basis(
+    profile: VehicleProfile, actions: np.ndarray, n_quad: int, kind: str, grid: Grid, margin: int
+) -> _MoveBasis:
+    th, wq = deviation_quadrature(profile.disturbance.sigma_rad, profile.disturbance.clip_rad, n_quad, kind)
+    keys: dict[tuple[float, float], int] = {}
+    moves: list[tuple[float, float]] = []
+    rows: list[dict[int, list[float]]] = []
+
+    def key_of(dist: float, ang: float) -> int:
+        k = (round(dist, 9), round(math.atan2(math.sin(ang), math.cos(ang)), 9))
+        if dist == 0.0:
+            k = (0.0, 0.0)
+        if k not in keys:
+            keys[k] = len(moves)
+            moves.append((dist, ang))
+        return keys[k]
+
+    for a in actions:
+        act = profile.actions[int(a)]
+        dist = act.speed_mps * profile.decision_step_s
+        entry: dict[int, list[float]] = {}
+        entry.setdefault(key_of(dist, act.course_offset_rad), [0.0, 0.0])[0] += 1.0
+        for t, w in zip(th, wq, strict=True):
+            entry.setdefault(key_of(dist, act.course_offset_rad + float(t)), [0.0, 0.0])[1] += float(w)
+        rows.append(entry)
+    K = max(len(e) for e in rows)
+    idx = np.zeros((len(rows), K), np.int64)
+    w_nom = np.zeros((len(rows), K))
+    w_dev = np.zeros((len(rows), K))
+    for i, e in enumerate(rows):
+        for k, (m, (wn, wd)) in enumerate(sorted(e.items())):
+            idx[i, k], w_nom[i, k], w_dev[i, k] = m, wn, wd
+    c = grid.cell_m
+    stencils = [
+        splat_stencil(np.array([[d * math.cos(g) / c, d * math.sin(g) / c]]), np.ones(1)) for d, g in moves
+    ]
+    return _MoveBasis(_stencil_operator(stencils, grid, margin), len(moves), idx, w_nom, w_dev)
 
 
 def _padded_stencil_arrays(stencils: list[Stencil], pw: int) -> tuple[np.ndarray, np.ndarray]:
@@ -198,14 +264,10 @@ class MPSEPlanner:
         self._deeper_rows = np.flatnonzero(
             np.isin(self.deep, deeper)
         )  # rows of the deep set kept further down
-        self._ops = {}
-        for level, sel in (("deep", np.arange(self.deep.size)), ("deeper", self._deeper_rows)):
-            acts = self.deep[sel]
-            self._ops[level] = (
-                sel,
-                _stencil_operator([self.tm_deep.nominal[a] for a in acts], proto, m),
-                _stencil_operator([self.tm_deep.deviation[a] for a in acts], proto, m),
-            )
+        self._ops = {
+            level: (sel, _move_basis(profile, self.deep[sel], self.n_quad_deep, self.tm_deep.kind, proto, m))
+            for level, sel in (("deep", np.arange(self.deep.size)), ("deeper", self._deeper_rows))
+        }
         A = len(profile.actions)
         self._root_n_off, self._root_n_w = _padded_stencil_arrays(list(self.tm.nominal), self.pw)
         self._root_d_off, self._root_d_w = _padded_stencil_arrays(list(self.tm.deviation), self.pw)
@@ -416,11 +478,12 @@ class MPSEPlanner:
         for d in range(self.horizon - 1, 0, -1):
             W = lay.step_reward + g * V
             T = float(T_seq[d])
-            sel, N, D = self._ops["deep" if d == 1 else "deeper"]
-            A = sel.size
-            q = T * (lay.deep_rn[sel] + (N @ W).reshape(A, -1)) + (1.0 - T) * (
-                lay.deep_rd[sel] + (D @ W).reshape(A, -1)
-            )
+            sel, basis = self._ops["deep" if d == 1 else "deeper"]
+            Y = (basis.shifts @ W).reshape(basis.n_moves, -1)  # every shared move applied once
+            coef = T * basis.w_nom + (1.0 - T) * basis.w_dev
+            q = T * lay.deep_rn[sel] + (1.0 - T) * lay.deep_rd[sel]
+            for k in range(coef.shape[1]):
+                q += coef[:, k, None] * Y[basis.idx[:, k]]
             v_in = q.max(axis=0)
             V = lay.terminal.copy()
             V[self._interior] = np.where(inner_done, 0.0, v_in)
