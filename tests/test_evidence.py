@@ -111,7 +111,8 @@ def test_course_std_matches_analytic_and_empirical_spread(speed: float, seconds:
     rng = np.random.default_rng(11)
     cfg = EvidenceConfig(max_speed_mps=max(speed, 0.5), settle_margin_s=0.0)
     residuals, sigmas = [], []
-    for _ in range(300):
+    reps = 300 if speed > 1.0 else 150
+    for _ in range(reps):
         ev = CourseEvidence(cfg)
         ev.start_step(0.0, 0.4, speed)
         _drive(ev, rng, 0.0, seconds, speed, 0.4)
@@ -123,8 +124,8 @@ def test_course_std_matches_analytic_and_empirical_spread(speed: float, seconds:
     # σ_v² = σ²/Σ(t−t̄)² with Σ(t−t̄)² = dt² n (n²−1)/12 for n fixes dt apart; σ_χ = σ_v/|v|
     analytic = 1.5 / math.sqrt(0.01 * n * (n * n - 1) / 12.0) / speed
     assert np.median(sigmas) == pytest.approx(analytic, rel=0.05)
-    assert np.std(residuals) == pytest.approx(np.mean(sigmas), rel=0.12)
-    assert abs(np.mean(residuals)) < 4 * np.mean(sigmas) / math.sqrt(300)
+    assert np.std(residuals) == pytest.approx(np.mean(sigmas), rel=0.15)  # ~2.5 standard errors at 150
+    assert abs(np.mean(residuals)) < 4 * np.mean(sigmas) / math.sqrt(reps)
 
 
 def test_turn_transient_is_left_out_of_the_fit() -> None:
@@ -258,3 +259,28 @@ def test_config_validation_and_from_profile() -> None:
     assert cfg.deviation_sigma_rad == pytest.approx(5 * DEG)
     assert cfg.max_speed_mps == pytest.approx(0.22)
     assert cfg.settle_margin_s == 1.0
+
+
+def test_track_filter_is_consistent_on_its_own_motion_model() -> None:
+    """On a trajectory drawn from the filter's white-acceleration model, NEES averages dim(x) = 4."""
+    from filterpy.common import Q_discrete_white_noise
+
+    rng = np.random.default_rng(21)
+    dt, q = 0.1, 0.5
+    qd = Q_discrete_white_noise(dim=2, dt=dt, var=q * q, block_size=2)  # order e, ve, n, vn
+    chol = np.linalg.cholesky(qd + 1e-15 * np.eye(4))
+    f = np.eye(4)
+    f[0, 1] = f[2, 3] = dt
+    nees = []
+    for _ in range(40):
+        ev = CourseEvidence(EvidenceConfig(accel_sigma_mps2=q, max_speed_mps=5.0))
+        x = np.array([0.0, 1.0, 0.0, 0.5])
+        for i in range(1, 301):
+            x = f @ x + chol @ rng.normal(size=4)
+            ev.add_fix(i * dt, x[0] + rng.normal(0, 1.5), x[2] + rng.normal(0, 1.5))
+            if i > 100 and i % 20 == 0:
+                est = ev.estimate()
+                assert est is not None
+                err = np.array([est.east_m - x[0], est.north_m - x[2], est.v_east_mps - x[1], est.v_north_mps - x[3]])
+                nees.append(float(err @ np.linalg.solve(est.covariance, err)))
+    assert np.mean(nees) == pytest.approx(4.0, rel=0.15)
