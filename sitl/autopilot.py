@@ -425,6 +425,8 @@ class Autopilot:
 
     def reposition(self, north_m: float, east_m: float, speed_mps: float, change_mode: bool) -> int:
         """MAV_CMD_DO_REPOSITION; returns a MAV_RESULT."""
+        if not (math.isfinite(north_m) and math.isfinite(east_m)):
+            return FAILED
         if change_mode and not self.in_guided() and not self.set_mode(Mode.GUIDED):
             return FAILED
         if not self.in_guided():
@@ -434,7 +436,7 @@ class Autopilot:
 
     def change_speed(self, speed_mps: float) -> int:
         """MAV_CMD_DO_CHANGE_SPEED: in GUIDED only in the WP submode; also AUTO and RTL."""
-        if speed_mps < 0:
+        if not math.isfinite(speed_mps) or speed_mps < 0:
             return FAILED
         if (self.in_guided() and self.target is not None and self.target.sub == Submode.WP) or self.mode in (
             Mode.AUTO,

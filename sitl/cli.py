@@ -126,6 +126,7 @@ def build_server(args: argparse.Namespace) -> SitlServer:
             raise ConfigError(f"--home {args.home!r}: latitude/longitude out of range")
         home = Home(a[0], a[1], a[2], a[3])
     overrides = param_overrides(args)
+    overrides.setdefault("SIM_SPEEDUP", 0.0 if math.isinf(args.speedup) else args.speedup)
     unknown = sorted(set(overrides) - set(make_param_store(profile.frame).names))
     if unknown:
         raise ConfigError(f"unknown parameter(s): {', '.join(unknown)}")
@@ -136,7 +137,7 @@ def build_server(args: argparse.Namespace) -> SitlServer:
     links = [parse_link(u) for u in (args.link or [DEFAULT_LINK])]
     cfg = SimConfig(profile, scenario, seed=args.seed, home=home, param_overrides=overrides)
     opts = ServerOptions(
-        links=links, speedup=args.speedup, lockstep=args.lockstep, lockstep_frame_us=args.lockstep_frame_ms * 1000,
+        links=links, speedup=overrides["SIM_SPEEDUP"], lockstep=args.lockstep, lockstep_frame_us=args.lockstep_frame_ms * 1000,
         duration_s=args.duration, max_wall_s=args.max_wall_s,
         epoch_us=None if args.epoch is None else int(args.epoch * 1e6),
     )

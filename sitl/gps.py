@@ -6,7 +6,8 @@ scenario), the true ground velocity plus N(0, σ_v²) per axis (σ_v = SIM_GPS1_
 
 - dropout (SIM_GPS_DROP_*): no fix (type 0 messages, or no messages at all);
 - glitch (SIM_GPS_GLT_*): the reported position jumps by (N, E) metres for the window;
-- bad fixes (SIM_GPS_BAD_*): lat/lon INT32_MAX ("unknown"), fix_type 2, a timestamp that goes
+- bad fixes (SIM_GPS_BAD_*): lat/lon INT32_MAX and eph/epv/vel/cog UINT16_MAX (MAVLink's "unknown"),
+  fix_type 2, a timestamp that goes
   backwards by 1 s, or fix_type 0 with coordinates — things a controller must reject.
 
 Pure apart from the generator passed in; a fix's noise is drawn whatever the fault, so faults never
@@ -126,7 +127,9 @@ def _no_fix(t_us: int, send: bool) -> GpsFix:
 
 def _bad(fix: GpsFix, kind: int, last_time_us: int) -> GpsFix:
     if kind == BAD_INVALID_LATLON:
-        return replace(fix, lat_e7=INT32_MAX, lon_e7=INT32_MAX, eph=65535, usable=False)
+        # every field at MAVLink's "unknown" value
+        return replace(fix, lat_e7=INT32_MAX, lon_e7=INT32_MAX, eph=65535, epv=65535, vel_cms=65535, cog_cdeg=65535,
+                       satellites=255, usable=False)
     if kind == BAD_FIX2D:
         return replace(fix, fix_type=2, satellites=4, eph=450, usable=False)
     if kind == BAD_TIME_BACK:

@@ -23,6 +23,7 @@ from .streams import StreamTable
 
 MAX_TX_BUFFER = 4 << 20  # a TCP client this far behind loses frames instead of blocking the SITL
 MAX_UDP_PEERS = 8
+MAX_DATAGRAM = 1400  # frames are batched per tick; a datagram carries whole frames up to this size
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,8 @@ class Channel:
     codec: mavlink.MAVLink = field(default_factory=new_codec)
     parser: mavlink.MAVLink = field(default_factory=new_codec)
     sock: socket.socket | None = None
-    txbuf: bytearray = field(default_factory=bytearray)
+    txbuf: bytearray = field(default_factory=bytearray)  # TCP bytes the kernel did not take yet
+    pending: list[bytes] = field(default_factory=list)  # frames queued this tick, flushed together
     alive: bool = True
     rx_msgs: int = 0
     bad_bytes: int = 0
@@ -121,6 +123,11 @@ class Endpoint:
         raise NotImplementedError
 
     def send(self, ch: Channel, data: bytes) -> None:
+        """Queue one frame; :meth:`flush` puts the tick's frames on the wire in one go."""
+        if ch.alive:
+            ch.pending.append(data)
+
+    def flush(self, ch: Channel) -> None:
         raise NotImplementedError
 
     def on_writable(self, key: selectors.SelectorKey) -> None:
@@ -185,7 +192,11 @@ class TcpInEndpoint(Endpoint):
         if ch in self.channels:
             self.channels.remove(ch)
 
-    def send(self, ch: Channel, data: bytes) -> None:
+    def flush(self, ch: Channel) -> None:
+        if not ch.pending:
+            return
+        data = b"".join(ch.pending)
+        ch.pending.clear()
         if not ch.alive or ch.sock is None:
             return
         if ch.txbuf:
@@ -271,14 +282,29 @@ class UdpEndpoint(Endpoint):
             self.channel.last_peer = addr[:2]
             yield self.channel, data
 
-    def send(self, ch: Channel, data: bytes) -> None:
+    def flush(self, ch: Channel) -> None:
+        if not ch.pending:
+            return
+        datagrams: list[bytes] = []
+        cur: list[bytes] = []
+        size = 0
+        for frame in ch.pending:
+            if cur and size + len(frame) > MAX_DATAGRAM:
+                datagrams.append(b"".join(cur))
+                cur, size = [], 0
+            cur.append(frame)
+            size += len(frame)
+        if cur:
+            datagrams.append(b"".join(cur))
+        ch.pending.clear()
         for peer in self.peers:
-            try:
-                self.sock.sendto(data, peer)
-            except (BlockingIOError, InterruptedError):
-                ch.tx_dropped += 1
-            except OSError:
-                pass
+            for d in datagrams:
+                try:
+                    self.sock.sendto(d, peer)
+                except (BlockingIOError, InterruptedError):
+                    ch.tx_dropped += 1
+                except OSError:
+                    break
 
     def close(self) -> None:
         try:

@@ -172,6 +172,13 @@ class SitlServer:
             if ch.alive:
                 ch.endpoint.send(ch, data)
                 self.counters.tx_frames += 1
+        self.flush()
+
+    def flush(self) -> None:
+        for ep in self.endpoints:
+            for ch in ep.channels:
+                if ch.pending:
+                    ep.flush(ch)
 
     def _streams(self, now: int) -> None:
         sim = self.sim
@@ -277,8 +284,7 @@ class SitlServer:
         }
 
     def _on_heartbeat(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
-        if m.type == mavlink.MAV_TYPE_GCS or m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER or m.autopilot == 8:
-            self.sim.autopilot.on_gcs_traffic(m.get_srcSystem())
+        self.sim.autopilot.on_gcs_traffic(m.get_srcSystem())  # counts only from MAV_GCS_SYSID
 
     def _on_set_mode(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
         ok = bool(m.base_mode & 1) and self.sim.autopilot.set_mode(int(m.custom_mode))
@@ -304,8 +310,9 @@ class SitlServer:
 
     def _on_param_set(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
         name = _param_name(m.param_id)
-        if not self.p.set(name, float(m.param_value)):
-            return  # ArduPilot ignores unknown names
+        value = float(m.param_value)
+        if not math.isfinite(value) or not self.p.set(name, value):
+            return  # ArduPilot ignores unknown names and NaN/inf values
         # the echo goes to every link, with index 65535 as the real firmware sends it
         self.broadcast(self.param_value(name, 65535))
 
@@ -323,7 +330,10 @@ class SitlServer:
 
     def _command(self, ch: Channel, m: mavlink.MAVLink_message, cmd: int, p: tuple[float, ...], frame: int | None) -> None:
         follow: list[mavlink.MAVLink_message] = []
-        result = self._run_command(ch, cmd, p, follow)
+        try:
+            result = self._run_command(ch, cmd, p, follow)
+        except (ValueError, OverflowError, TypeError):  # e.g. NaN where an integer is needed
+            result, follow = FAILED, []
         self._ack(ch, m, cmd, result)
         for f in follow:  # ArduPilot's order: the ACK first, then the message
             self.send(ch, f)
@@ -546,6 +556,7 @@ class SitlServer:
                 continue
             for ch, data in list(ep.on_readable(key)):
                 self._receive(ch, data)
+        self.flush()
 
     def _receive(self, ch: Channel, data: bytes) -> None:
         before = ch.bad_bytes
@@ -591,6 +602,7 @@ class SitlServer:
         print(f"sitl: ready ({'lockstep' if self.opts.lockstep else f'speedup {self._speedup:g}'})", file=out, flush=True)
         old = {s: signal.signal(s, self.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
         wall0 = time.monotonic()
+        cpu0 = time.process_time()
         self.set_speedup(self._speedup)
         try:
             if self.opts.lockstep:
@@ -603,11 +615,13 @@ class SitlServer:
             for s, h in old.items():
                 signal.signal(s, h)
             wall = time.monotonic() - wall0
+            cpu = time.process_time() - cpu0
             sim_s = self.sim.now_s
             c = self.counters
             print(
-                f"sitl: stopped at sim {sim_s:.3f} s after {wall:.3f} s wall ({sim_s / max(wall, 1e-9):.1f} sim-s/wall-s); "
-                f"rx {c.rx_msgs} tx {c.tx_frames} bad-bytes {c.bad_bytes} ignored {c.ignored}",
+                f"sitl: stopped at sim {sim_s:.3f} s after {wall:.3f} s wall ({sim_s / max(wall, 1e-9):.1f} sim-s/wall-s, "
+                f"{sim_s / max(cpu, 1e-9):.1f} sim-s/cpu-s); rx {c.rx_msgs} tx {c.tx_frames} bad-bytes {c.bad_bytes} "
+                f"ignored {c.ignored}",
                 file=out, flush=True,
             )
             for ep in self.endpoints:

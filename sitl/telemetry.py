@@ -176,7 +176,7 @@ class Telemetry:
         if f is None:
             return mavlink.MAVLink_gps_raw_int_message(0, 0, 0, 0, 0, 65535, 65535, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return mavlink.MAVLink_gps_raw_int_message(
-            f.time_us, f.fix_type, f.lat_e7, f.lon_e7, f.alt_mm, f.eph, f.epv, f.vel_cms, f.cog_cdeg, f.satellites,
+            f.time_us, f.fix_type, f.lat_e7, f.lon_e7, f.alt_mm, f.eph, f.epv, f.vel_cms, f.cog_cdeg % 65536, f.satellites,
             f.alt_mm, f.h_acc_mm, f.v_acc_mm, f.vel_acc_mm, 0, 0,
         )
 
