@@ -5,14 +5,17 @@ deviated moves drawn per step, GPS fixes with the profile's ``σ``) and times ea
 
     .venv/bin/python bench/bench_planner.py [--calls 300] [--vehicle usv --vehicle turtlebot]
 
-Prints, per vehicle: ``decide`` latency p50/p99/max (ms) and the belief's predict (µs per step) and
-update (µs per fix). Not a test; the budget is p50 ≤ 10 ms, p99 ≤ 50 ms for the USV.
+Prints, per vehicle: ``decide`` latency p50/p99/max (ms, wall clock) and the CPU time of the same
+calls (ms, ``process_time``: what the call costs when it is not preempted, a fairer figure on a
+shared machine), and the belief's predict (µs per step) and update (µs per fix). Also the load
+average, for context. Not a test; the budget is p50 ≤ 10 ms, p99 ≤ 50 ms for the USV.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
@@ -41,6 +44,7 @@ def run(vehicle: str, calls: int, seed: int) -> dict[str, float]:
     step = profile.decision_step_s
     dist = profile.disturbance
     decide_ms: list[float] = []
+    decide_cpu_ms: list[float] = []
     predict_us: list[float] = []
     update_us: list[float] = []
     laps = 0
@@ -53,9 +57,11 @@ def run(vehicle: str, calls: int, seed: int) -> dict[str, float]:
         while len(decide_ms) < calls and not scorer.progress.done and t_s < sc.duration_s:
             T_true = float(np.clip(sc.schedule(t_s), 0.0, 1.0))
             T_hat = float(np.clip(T_true + rng.normal(0, 0.05), 0.0, 1.0))
+            c0 = time.process_time()
             t0 = time.perf_counter()
             d = planner.decide(belief, t_s, T_hat, scorer.progress, rng)
             decide_ms.append((time.perf_counter() - t0) * 1e3)
+            decide_cpu_ms.append((time.process_time() - c0) * 1e3)
             theta = 0.0
             if rng.random() >= T_true:
                 theta = float(np.clip(rng.normal(0.0, dist.sigma_rad), -dist.clip_rad, dist.clip_rad))
@@ -80,6 +86,8 @@ def run(vehicle: str, calls: int, seed: int) -> dict[str, float]:
         "decide_p50_ms": float(np.percentile(dm, 50)),
         "decide_p99_ms": float(np.percentile(dm, 99)),
         "decide_max_ms": float(dm.max()),
+        "cpu_p50_ms": float(np.percentile(decide_cpu_ms, 50)),
+        "cpu_p99_ms": float(np.percentile(decide_cpu_ms, 99)),
         "predict_p50_us": float(np.percentile(predict_us, 50)),
         "update_p50_us": float(np.percentile(update_us, 50)),
         "update_p99_us": float(np.percentile(update_us, 99)),
@@ -95,16 +103,18 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
     print(
-        f"{'vehicle':10s} {'actions':>7s} {'calls':>5s} {'decide p50':>10s} {'p99':>7s} {'max':>7s}"
-        f" {'predict':>9s} {'update/fix':>10s} {'upd p99':>8s} {'reset':>7s}"
+        f"{'vehicle':10s} {'actions':>7s} {'calls':>5s} {'wall p50':>9s} {'p99':>8s} {'max':>8s}"
+        f" {'cpu p50':>8s} {'cpu p99':>8s} {'predict':>9s} {'update/fix':>10s} {'upd p99':>9s} {'reset':>7s}"
     )
     for v in args.vehicle or ["usv", "turtlebot"]:
         r = run(v, args.calls, args.seed)
         print(
-            f"{v:10s} {int(r['actions']):7d} {int(r['calls']):5d} {r['decide_p50_ms']:8.2f}ms {r['decide_p99_ms']:5.2f}ms"
-            f" {r['decide_max_ms']:5.1f}ms {r['predict_p50_us']:7.0f}µs {r['update_p50_us']:8.1f}µs"
-            f" {r['update_p99_us']:6.1f}µs {r['reset_ms']:5.0f}ms"
+            f"{v:10s} {int(r['actions']):7d} {int(r['calls']):5d} {r['decide_p50_ms']:7.2f}ms {r['decide_p99_ms']:6.2f}ms"
+            f" {r['decide_max_ms']:6.1f}ms {r['cpu_p50_ms']:6.2f}ms {r['cpu_p99_ms']:6.2f}ms"
+            f" {r['predict_p50_us']:7.0f}µs {r['update_p50_us']:8.1f}µs {r['update_p99_us']:7.1f}µs {r['reset_ms']:5.0f}ms"
         )
 
 

@@ -58,11 +58,17 @@ support (cells holding ``support_mass`` of it, at most ``max_support``). QMDP as
 is known after one step — reasonable here, where a step's fixes pin the position to a cell.
 
 *Cost.* The root uses every action (152 for the USV) and a 5-bin deviation quadrature (plus the two
-clip masses) for its kernels and rewards; the first backup below it uses every course at
-``deep_speeds`` speed levels (2: 38 actions for the USV), the deeper ones at ``deeper_speeds``
-(1: 19), with a 1-bin quadrature (the clip masses and the interior mean) — kernels and rewards of
-a level always share their quadrature, which the no-double-credit argument above needs. This is
-what keeps a USV decision within its latency budget. Layouts are cached: a second decision on the same grid placement and
+clip masses) for its kernels and rewards; the backups below it use every course at
+``deep_speeds`` speed levels one step down and ``deeper_speeds`` further down (default 1 and 1:
+the 19 full-speed courses for the USV; on usv-s2 over 8 seeds 2 speed levels one step down gave
+the same waypoint count, 136.4 vs 136.5, at 1.5× the cost), with a 1-bin quadrature (the clip
+masses and the interior mean). Kernels and rewards of a level always share their quadrature,
+which the no-double-credit argument above needs. A level's kernels are mixtures of a few shared
+straight moves (a course's nominal move is its neighbour's deviation node when the clip is a
+multiple of the course step), applied to the value grid once each: 21 moves for the 19 USV
+courses instead of 19 × 4 (nominal and three nodes each). This is what keeps a USV decision within
+its latency budget.
+Layouts are cached: a second decision on the same grid placement and
 progress (e.g. re-planning when ``T̂`` moves) reuses rewards and geometry and only redoes the
 backups. Deterministic: same inputs and history → same decision.
 """

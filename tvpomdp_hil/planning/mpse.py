@@ -205,7 +205,7 @@ class MPSEPlanner:
         extent_m: float | None = None,
         along_m: float | None = None,
         along_fraction: float = 0.15,
-        deep_speeds: int = 2,
+        deep_speeds: int = 1,
         deeper_speeds: int = 1,
         n_quad: int = 5,
         n_quad_deep: int = 1,
