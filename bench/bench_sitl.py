@@ -4,12 +4,15 @@
     .venv/bin/python bench/bench_sitl.py --speedup 1000 --wall 10
 
 Prints simulated seconds per wall second measured by the client (slope of SYSTEM_TIME.time_boot_ms
-against its wall clock), the message rate it parsed, and the SITL's own summary line.
+against its wall clock), the message rate it parsed, the SITL's own summary line, and simulated
+seconds per CPU second of the SITL process — the speed-up one core sustains, independent of what else
+the machine is doing.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import socket
 import sys
 import time
@@ -66,6 +69,10 @@ def main() -> int:
     for line in s.lines:
         if line.startswith("sitl: stopped"):
             print(line)
+            cpu = re.search(r"([0-9.]+) sim-s/cpu-s", line)
+            if cpu:
+                print(f"bench_sitl: maximum sustainable speed-up on one core ~ {float(cpu.group(1)):.0f}x "
+                      "(simulated seconds per CPU second of the SITL process)")
     return 0
 
 

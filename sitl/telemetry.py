@@ -271,8 +271,11 @@ class Telemetry:
 
     def position_target_global_int(self) -> mavlink.MAVLink_message | None:
         s = self.sim
-        tgt = s.autopilot.nav_target
-        if s.autopilot.mode != Mode.GUIDED or tgt is None:
+        ap = s.autopilot
+        tgt = ap.nav_target
+        if tgt is None and ap.target is not None and ap.target.sub.value == "loiter":
+            tgt = (ap.target.north_m, ap.target.east_m)  # a boat in GUIDED always has its loiter point
+        if ap.mode != Mode.GUIDED or tgt is None:
             return None
         lat, lon, alt = s.frame.to_geodetic(tgt[0], tgt[1], 0.0)
         return mavlink.MAVLink_position_target_global_int_message(

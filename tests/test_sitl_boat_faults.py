@@ -114,6 +114,13 @@ def test_reposition_and_guided_goto_reach_the_point(gcs: Gcs) -> None:
                                     int(lat2 * 1e7), int(lon * 1e7), 0, 0)
     assert gcs.wait("MISSION_ACK", 5).type == mavlink.MAV_MISSION_ACCEPTED
     gcs.wait("MISSION_ITEM_REACHED", 30)
+    # SET_POSITION_TARGET_GLOBAL_INT with a position: a WP target that never times out
+    gcs.m.mav.set_position_target_global_int_send(0, 1, 1, mavlink.MAV_FRAME_GLOBAL_INT, 0x0DFC, int(lat * 1e7),
+                                                   int(lon * 1e7), 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    tgt = gcs.wait("POSITION_TARGET_GLOBAL_INT", 5)
+    assert abs(tgt.lat_int - int(lat * 1e7)) < 50
+    gcs.wait("MISSION_ITEM_REACHED", 30)
+    assert not any("target not received" in t for _, t in gcs.texts)
 
 
 def test_runtime_fault_params_outage_and_gps_faults(gcs: Gcs) -> None:
@@ -187,6 +194,35 @@ def test_udpout_link_and_outgoing_loss_flag() -> None:
             assert hbs[0].type == mavlink.MAV_TYPE_GROUND_ROVER
         finally:
             m.close()
+
+
+def test_home_flag_manual_rc_override_and_clean_sigterm() -> None:
+    with SitlProcess(["--vehicle", "turtlebot", "--speedup", "10", "--home", "47.1,8.5,410,45", "--max-wall-s", "40"]) as s:
+        g = Gcs(s.tcp_url, speedup=10)
+        try:
+            g.wait_ready()
+            hp = g.wait("HOME_POSITION", 5) if "HOME_POSITION" not in g.m.messages else g.m.messages["HOME_POSITION"]
+            assert abs(hp.latitude * 1e-7 - 47.1) < 1e-4 and abs(hp.longitude * 1e-7 - 8.5) < 1e-4
+            assert abs(hp.altitude / 1000 - 410) < 1
+            assert abs(math.degrees(g.wait("ATTITUDE", 3).yaw) - 45) < 1
+            assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            # MANUAL with RC override from MAV_GCS_SYSID: throttle channel 3 at 1800 us
+            for _ in range(20):
+                g.m.mav.rc_channels_override_send(1, 1, 1500, 65535, 1800, 65535, 65535, 65535, 65535, 65535)
+                g.pump(0.01)
+            servo = g.wait(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.servo3_raw > 1700, 5)
+            assert servo.servo3_raw == 1800
+            g.m.mav.request_data_stream_send(1, 1, 10, 5, 1)  # EXTRA1 (ATTITUDE, SIMSTATE, AHRS2) at 5 Hz
+            g.wait("ATTITUDE", 3)
+            t0, n = g.sim_s(), 0
+            while g.sim_s() - t0 < 4.0:
+                m = g.pump()
+                n += m is not None and m.get_type() == "ATTITUDE"
+            assert 16 <= n <= 24
+        finally:
+            g.close()
+        assert s.stop() == 0  # SIGTERM: a clean exit
+        assert any(line.startswith("sitl: stopped at sim") for line in s.lines)
 
 
 def test_cli_verb_and_bad_flags() -> None:
