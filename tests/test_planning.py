@@ -262,3 +262,22 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
     assert ph * pw == lay.terminal.size
     np.testing.assert_allclose(d.q_values, want, rtol=1e-10, atol=1e-9)
     assert d.action_index == int(np.argmax(want))
+
+
+def test_path_geometry_matches_the_mission() -> None:
+    from tvpomdp_hil.planning.geometry import PathGeometry
+
+    m = corridor_mission(300.0, 6.0, 15.0, 10.0)
+    geo = PathGeometry(m)
+    rng = np.random.default_rng(2)
+    centre = np.array([120.0, 8.0])
+    pts = centre + rng.uniform(-40, 40, (500, 2))
+    met = geo.metrics(pts, 5, centre, 60.0)
+    want_out = np.maximum(m.distance_to_corridor(pts) - 3.0, 0.0)
+    np.testing.assert_allclose(met.outside_m, want_out, atol=1e-9)
+    # points on the path: no cross-track, remaining = total − path length so far
+    on = m.waypoints[8] + 0.3 * (m.waypoints[9] - m.waypoints[8])
+    one = geo.metrics(on[None, :], 5, centre, 60.0)
+    assert one.cross_track_m[0] == pytest.approx(0.0, abs=1e-9)
+    s = geo.station_m(8) + 0.3 * np.linalg.norm(m.waypoints[9] - m.waypoints[8])
+    assert one.remaining_m[0] == pytest.approx(geo.total_m - s)

@@ -26,24 +26,34 @@ def _segment_distance(
     points: np.ndarray, a: np.ndarray, b: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For points ``(P, 2)`` and segments ``(M, 2)``: min distance, the nearest segment, its parameter t."""
-    ab = b - a
-    l2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
-    ap = points[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("pmk,mk->pm", ap, ab) / l2, 0.0, 1.0)
-    d = ap - t[..., None] * ab[None]
-    dist2 = np.einsum("pmk,pmk->pm", d, d)
+    abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    l2 = np.maximum(abx * abx + aby * aby, 1e-18)
+    apx = points[:, 0, None] - a[None, :, 0]
+    apy = points[:, 1, None] - a[None, :, 1]
+    t = np.clip((apx * abx + apy * aby) / l2, 0.0, 1.0)
+    dx = apx - t * abx
+    dy = apy - t * aby
+    dist2 = dx * dx + dy * dy
     m = np.argmin(dist2, axis=1)
     rows = np.arange(points.shape[0])
     return np.sqrt(dist2[rows, m]), m, t[rows, m]
 
 
-def _near(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
-    """Indices of segments that come within ``radius`` of ``centre``."""
+def _centre_distance(a: np.ndarray, b: np.ndarray, centre: np.ndarray) -> np.ndarray:
     ab = b - a
     l2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
     t = np.clip(np.sum((centre - a) * ab, axis=1) / l2, 0.0, 1.0)
-    dist = np.linalg.norm(centre - (a + t[:, None] * ab), axis=1)
-    return np.flatnonzero(dist <= radius)
+    return np.linalg.norm(centre - (a + t[:, None] * ab), axis=1)
+
+
+def _near(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    """Segments that can be nearest for some point within ``radius`` of ``centre``.
+
+    A point ``p`` there has its nearest segment within ``d(p, path) ≤ radius + d(centre, path)`` of
+    itself, hence within ``2·radius + d(centre, path)`` of the centre.
+    """
+    dist = _centre_distance(a, b, centre)
+    return np.flatnonzero(dist <= 2.0 * radius + float(dist.min(initial=np.inf)))
 
 
 def bilinear_upsample_matrix(n_fine: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
@@ -96,7 +106,7 @@ class PathGeometry:
         radius: float,
         corridor: bool = True,
     ) -> PathMetrics:
-        """Metrics for points near ``centre`` (within ``radius``), using the path from the leg to ``next_index`` on.
+        """Metrics for points within ``radius`` of ``centre``, using the path from the leg to ``next_index`` on.
 
         ``corridor=False`` skips the corridor distance (``outside_m`` is then zero)."""
         p = np.asarray(points_enu, float).reshape(-1, 2)

@@ -390,7 +390,7 @@ class MPSEPlanner:
         centres = padded.centres_enu()
         pts = centres.reshape(-1, 2)
         centre = grid.frame.to_enu(np.array([grid.u0 + 0.5 * na * c, grid.v0 + 0.5 * nc * c]))
-        radius = 0.5 * math.hypot(na + 2 * m, nc + 2 * m) * c + self._step_len
+        radius = 0.5 * math.hypot(na + 2 * m, nc + 2 * m) * c
         ci, cj = self._coarse_i, self._coarse_j
         coarse = self.geometry.metrics(
             centres[np.ix_(ci, cj)].reshape(-1, 2), progress.next_index, centre, radius
