@@ -176,6 +176,19 @@ def test_bad_fixes_are_rejected_with_reasons() -> None:
     assert (ev.fixes_accepted, ev.fixes_rejected) == (3, 4)
 
 
+def test_without_track_filter_the_evidence_is_the_same() -> None:
+    out = []
+    for track in (True, False):
+        rng = np.random.default_rng(4)
+        ev = CourseEvidence(track_filter=track)
+        ev.start_step(0.0, 0.2, 2.0)
+        _drive(ev, rng, 0.0, 10.0, 2.0, 0.25)
+        out.append(ev.finish_step(10.0))
+        assert (ev.estimate() is None) != track
+    assert out[0].usable and np.array_equal(out[0].likelihood, out[1].likelihood)
+    assert (out[0].z, out[0].n_fixes, out[0].residual_rad) == (out[1].z, out[1].n_fixes, out[1].residual_rad)
+
+
 def test_filter_restarts_after_a_relocation() -> None:
     ev = CourseEvidence(EvidenceConfig(max_speed_mps=1.0, reacquire_after=5))
     ev.add_fix(0.0, 0.0, 0.0)

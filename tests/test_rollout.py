@@ -144,9 +144,10 @@ def test_zero_thrust_steps_carry_no_evidence(usv) -> None:
     assert np.all(r.z == 0.5) and np.all(r.likelihoods == 1.0)
 
 
-def test_vehicle_follows_the_mission(usv) -> None:
+@pytest.mark.parametrize("track_filter", [False, True])
+def test_vehicle_follows_the_mission(usv, track_filter: bool) -> None:
     profile, sc = usv
-    r = rollout(profile, constant(1.0), sc.mission, np.random.default_rng(0), steps=60)
+    r = rollout(profile, constant(1.0), sc.mission, np.random.default_rng(0), steps=60, track_filter=track_filter)
     # 600 s at up to 2.5 m/s along a track of 1510 m: well along it and close to it
     assert r.final_position[0] > 1300.0
     assert abs(r.final_position[1] - 20 * math.sin(2 * math.pi * r.final_position[0] / 400.0)) < 10.0

@@ -331,11 +331,14 @@ class CourseEvidence:
 
     Per fix call :meth:`add_fix`; at each decision call :meth:`finish_step` for the step that ends
     (if one is open), then :meth:`start_step` with the course and speed commanded for the next one.
-    :meth:`estimate` gives the filtered position and velocity at any time.
+    :meth:`estimate` gives the filtered position and velocity at any time. ``track_filter=False``
+    skips the Kalman filter (the evidence does not use it; offline benches run 3× faster) and
+    :meth:`estimate` then returns None.
     """
 
-    def __init__(self, config: EvidenceConfig | None = None) -> None:
+    def __init__(self, config: EvidenceConfig | None = None, *, track_filter: bool = True) -> None:
         self.config = config or EvidenceConfig()
+        self.track_filter = track_filter
         c = self.config
         for name in ("gps_sigma_m", "gps_rate_hz", "deviation_sigma_rad", "clip_rad", "max_speed_mps"):
             v = getattr(c, name)
@@ -416,7 +419,9 @@ class CourseEvidence:
         self._rejected_in_row = 0
         self._last_fix = (t_s, east_m, north_m)
         self.fixes_accepted += 1
-        if self._kf is None:
+        if not self.track_filter:
+            pass
+        elif self._kf is None:
             self._kf_init(t_s, east_m, north_m)
         else:
             self._kf_predict(t_s)

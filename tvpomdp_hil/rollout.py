@@ -3,7 +3,7 @@
 What is simulated (SI units, ENU, ``t = 0`` at arming, decision step ``L`` seconds):
 
 - *Guidance.* At the start of every step the vehicle commands a course toward the mission
-  waypoint at least one step's travel ahead of its filtered position (carrot chasing along the
+  waypoint at least one step's travel ahead of its position (filtered, or true without the filter) (carrot chasing along the
   mission, beyond the goal along the last leg) plus an action's course offset, and an action's speed;
   both are held for the step, as an action of the TV-POMDP is.
 - *Disturbance.* One outcome per step: nominal with probability ``T(t_k)`` (``t_k`` the step's
@@ -125,6 +125,7 @@ def rollout(
     gps_rate_hz: float | None = None,
     evidence_config: EvidenceConfig | None = None,
     heading_model: str = "p-loop",
+    track_filter: bool = False,
 ) -> Rollout:
     """Roll the pure model forward ``steps`` decision steps of ``step_s`` seconds (see module doc).
 
@@ -133,6 +134,9 @@ def rollout(
     the profile's decision step, ``steps`` to the schedule's span, GPS σ/rate to the profile's.
     ``heading_model``: ``"p-loop"`` (the autopilot's heading loop) or ``"slew"`` (turn at the rate
     limit, then hold). The evidence config defaults to the profile's, with the same heading model.
+    ``track_filter``: run the Kalman track filter on every fix and steer from its estimate, as the
+    controller does (3× slower; the evidence is the same either way); otherwise steer from the true
+    position.
     """
     step_s = float(step_s or profile.decision_step_s)
     sigma = float(profile.gps.sigma_m if gps_sigma_m is None else gps_sigma_m)
@@ -164,7 +168,7 @@ def rollout(
     pos = np.asarray(mission.start, dtype=float).copy()
     heading = math.nan
     speed = 0.0
-    ev = CourseEvidence(cfg)
+    ev = CourseEvidence(cfg, track_filter=track_filter)
 
     t_k = np.arange(steps) * step_s
     true_t = schedule.values(t_k)
