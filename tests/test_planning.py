@@ -274,7 +274,7 @@ def test_path_geometry_matches_the_mission() -> None:
     pts = centre + rng.uniform(-40, 40, (500, 2))
     met = geo.metrics(pts, 5, centre, 60.0)
     want_out = np.maximum(m.distance_to_corridor(pts) - 3.0, 0.0)
-    np.testing.assert_allclose(met.outside_m, want_out, atol=1e-9)
+    np.testing.assert_allclose(met.outside_m, want_out, atol=0.01)  # centreline simplified to 1 cm
     # points on the path: no cross-track, remaining = total − path length so far
     on = m.waypoints[8] + 0.3 * (m.waypoints[9] - m.waypoints[8])
     one = geo.metrics(on[None, :], 5, centre, 60.0)

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..missions import Mission
 
-__all__ = ["PathGeometry", "PathMetrics", "bilinear_upsample_matrix"]
+__all__ = ["PathGeometry", "PathMetrics", "bilinear_upsample_matrix", "simplify_polyline"]
 
 
 @dataclass(frozen=True)
@@ -76,10 +76,34 @@ def bilinear_upsample_matrix(n_fine: int, stride: int) -> tuple[np.ndarray, np.n
     return idx, M
 
 
-class PathGeometry:
-    """The mission's waypoint polyline (start → waypoints → goal) and corridor, for fast local queries."""
+def simplify_polyline(points: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Douglas–Peucker: a sub-polyline within ``tolerance_m`` of ``points`` (ends kept)."""
+    p = np.asarray(points, float)
+    if p.shape[0] <= 2:
+        return p
+    keep = np.zeros(p.shape[0], bool)
+    keep[[0, -1]] = True
+    stack = [(0, p.shape[0] - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        d, _, _ = _segment_distance(p[i + 1 : j], p[i : i + 1], p[j : j + 1])
+        k = int(np.argmax(d))
+        if d[k] > tolerance_m:
+            keep[i + 1 + k] = True
+            stack += [(i, i + 1 + k), (i + 1 + k, j)]
+    return p[keep]
 
-    def __init__(self, mission: Mission) -> None:
+
+class PathGeometry:
+    """The mission's waypoint polyline (start → waypoints → goal) and corridor, for fast local queries.
+
+    The corridor centreline is simplified to within ``corridor_tolerance_m`` (Douglas–Peucker), so
+    ``H_safe`` here agrees with :meth:`~tvpomdp_hil.missions.Mission.in_safe` to that distance.
+    """
+
+    def __init__(self, mission: Mission, corridor_tolerance_m: float = 0.01) -> None:
         pts = np.vstack([np.asarray(mission.start, float)[None, :], np.asarray(mission.waypoints, float)])
         self._a = pts[:-1]
         self._b = pts[1:]
@@ -90,6 +114,8 @@ class PathGeometry:
         wp_seg = seg[1:] if seg.size > 1 else seg
         self.mean_spacing_m = float(np.mean(wp_seg)) if wp_seg.size else 1.0
         c = mission.corridor_centerline
+        if c is not None:
+            c = simplify_polyline(c, corridor_tolerance_m)
         self._ca = None if c is None else np.asarray(c[:-1], float)
         self._cb = None if c is None else np.asarray(c[1:], float)
         self.half_width_m = float(mission.corridor_half_width_m)
