@@ -132,3 +132,11 @@ def test_update_with_averaged_fixes_is_close_to_sequential_updates() -> None:
     for f in fixes:
         b.update(f, 1.5)
     np.testing.assert_allclose(a.mean_enu, b.mean_enu, atol=0.05)
+
+
+def test_from_profile_uses_the_profile_grid() -> None:
+    p = load_profile("usv")
+    b = GridBelief.from_profile(p, np.array([1.0, 2.0]), bearing_rad=0.4)
+    assert b.grid.cell_m == p.planner.cell_m and b.grid.shape == (40, 40)
+    assert b.grid.frame.bearing_rad == 0.4
+    np.testing.assert_allclose(b.mean_enu, [1.0, 2.0], atol=0.05)

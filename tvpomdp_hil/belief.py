@@ -29,8 +29,10 @@ The window
     on leg changes, not every step). :meth:`GridBelief.resampled` gives the mass on any other grid
     (the planner's) without touching the filter.
 
-A fix so far from the belief that every cell's likelihood underflows resets the belief to the fix
-(``FixUpdate.reset``); the controller should log it.
+After an update, cells below ``1e-12`` of the peak are set to zero (the update renormalises), which
+keeps the support — and the cost of the next prediction — compact. A fix so far from the belief
+that every cell's likelihood underflows resets the belief to the fix (``FixUpdate.reset``); the
+controller should log it.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import Grid, LegFrame, TransitionModel, gps_likelihood
+from .profiles import VehicleProfile
 
 __all__ = ["FixUpdate", "GridBelief"]
 
@@ -145,6 +148,21 @@ class GridBelief:
             p = np.zeros(grid.shape)
             p[n // 2, n // 2] = 1.0
         return cls(model, grid, p)
+
+    @classmethod
+    def from_profile(
+        cls,
+        profile: VehicleProfile,
+        fix_enu: np.ndarray,
+        sigma_m: float | None = None,
+        bearing_rad: float = 0.0,
+        n_quad: int = 15,
+    ) -> GridBelief:
+        """The filter a profile asks for (cells ``[planner].cell_m``, window ``extent_m``, its deviation
+        law) started from a fix with ``σ`` (default the profile's GPS ``σ``)."""
+        tm = TransitionModel.from_profile(profile, n_quad=n_quad)
+        sigma = profile.gps.sigma_m if sigma_m is None else sigma_m
+        return cls.from_fix(tm, fix_enu, sigma, profile.planner.extent_m, bearing_rad)
 
     def copy(self) -> GridBelief:
         return GridBelief(self.model, self.grid, self.probs.copy())
