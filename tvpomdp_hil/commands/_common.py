@@ -1,0 +1,73 @@
+"""Shared CLI pieces: choosing the vehicle/scenario/mission and the brain settings, printing summaries."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..controller import ESTIMATOR_FOR_PLANNER, BrainSettings
+from ..errors import ConfigError
+from ..missionfiles import load_mission_file
+from ..missions import Mission
+from ..profiles import VehicleProfile, load_profile
+from ..scenarios import Scenario, load_scenario
+
+PLANNERS = tuple(ESTIMATOR_FOR_PLANNER)
+DEFAULT_SCENARIO = {"usv": "usv-s2", "rover": "rover-s2"}
+
+
+def add_brain_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("planning and estimation")
+    g.add_argument("--planner", default="mpse", choices=PLANNERS, help="planner (default mpse)")
+    g.add_argument("--estimator", default=None,
+                   help="estimator of T_t (default: the planner's own: mpse, classical or window)")
+    g.add_argument("--prior-t", type=float, default=0.5, metavar="T", help="prior transition probability (0.5)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the planner's random stream and of the SITL")
+
+
+def brain_settings(args: argparse.Namespace) -> BrainSettings:
+    if not 0.0 <= args.prior_t <= 1.0:
+        raise ConfigError(f"--prior-t must be in [0, 1], got {args.prior_t}")
+    return BrainSettings(planner=args.planner, estimator=args.estimator, prior_T=args.prior_t, seed=args.seed)
+
+
+def resolve_vehicle_and_scenario(vehicle: str | None, scenario: str | None) -> tuple[VehicleProfile, Scenario]:
+    """The profile and scenario a run uses: either may imply the other (a scenario names its vehicle)."""
+    if scenario is None:
+        if vehicle is None:
+            vehicle = "usv"
+        profile = load_profile(vehicle)
+        return profile, load_scenario(DEFAULT_SCENARIO[profile.kind])
+    sc = load_scenario(scenario)
+    profile = load_profile(vehicle or sc.vehicle)
+    return profile, sc
+
+
+def mission_for(args: argparse.Namespace, scenario: Scenario, origin: Any = None) -> Mission:
+    if getattr(args, "mission", None):
+        if origin is None:
+            raise ConfigError("--mission needs the vehicle's home, known only after connecting")
+        return load_mission_file(args.mission, origin)
+    return scenario.mission
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    def f(v: Any, spec: str = "") -> str:
+        if v is None:
+            return "n/a"
+        return format(v, spec) if spec else str(v)
+
+    rows = [
+        ("MAE |T_hat - T|", f(summary.get("mae"), ".3f")),
+        ("waypoints reached", f"{summary.get('waypoints_reached')} / {summary.get('waypoints_total')}"),
+        ("goal reached", f(summary.get("goal_reached"))),
+        ("cost incurred", f(summary.get("cost"), ".0f")),
+        ("decisions", f(summary.get("decisions"))),
+        ("decision latency p50 (ms)", f(summary.get("decision_latency_ms_p50"), ".2f")),
+        ("decision latency p99 (ms)", f(summary.get("decision_latency_ms_p99"), ".2f")),
+        ("fixes accepted / rejected", f"{summary.get('fixes')} / {summary.get('fixes_rejected')}"),
+        ("mission time (s)", f(summary.get("duration_s"), ".1f")),
+        ("scored on", f(summary.get("scored_on"))),
+    ]
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k.ljust(w)}  {v}" for k, v in rows)

@@ -1,0 +1,536 @@
+"""The mission loop: fix → evidence/estimate → (each decision step) belief, plan → setpoint → log.
+
+Two layers:
+
+- :class:`MissionBrain` is the pure part — evidence, estimator, belief, planner, mission scoring and
+  — driven by fixes in vehicle time. It opens nothing and reads no
+  clock; the wall-clock latency of a decision is measured by its caller.
+- :class:`MissionController` drives a brain from a :class:`~tvpomdp_hil.mav.vehicle.Vehicle`: waits
+  for the vehicle, home and GPS, enters GUIDED (ArduPilot) / OFFBOARD (PX4), arms, runs the mission
+  on vehicle time, logs every record to MCAP and stops cleanly (no more setpoints, HOLD, log closed).
+
+Time. The mission clock starts when the vehicle reports armed: ``t = 0`` there, in seconds of the
+vehicle's own boot clock (GPS_RAW_INT ``time_usec``; in lockstep the simulation clock). Decisions
+fall every ``profile.decision_step_s`` of that clock, at the first fix at or past each boundary.
+
+Bad fixes (fix_type < 3, non-finite or out-of-range coordinates, a zero timestamp, time going
+backwards, a jump no vehicle of this top speed could make) are rejected, logged on ``/fix/rejected``
+with the reason and counted; they never reach the estimator or the belief.
+
+What the controller does when things go wrong: a pilot mode change under it, or a disarm, ends the
+mission (it stops commanding and says so); a link loss suspends commanding and it keeps listening,
+resuming only if the vehicle is still in the commanded mode and armed (the vehicle facade's rules);
+Ctrl-C ends the mission the same way as a normal stop.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .belief import GridBelief
+from .errors import CommandRefused, TvpomdpError, WaitTimeout
+from .estimation import make_estimator
+from .evidence import CourseEvidence, EvidenceConfig
+from .geodesy import GeoOrigin
+from .mav import codec
+from .mav.dialect import mavlink
+from .mav.vehicle import EventKind, Setpoint, Vehicle
+from .mcaplog import topics
+from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
+from .mcaplog.writer import LogWriter
+from .metrics import TRACK, RunMetrics, mission_to_metadata
+from .missions import Mission
+from .model import TransitionModel
+from .planning import make_planner, reference_bearing
+from .profiles import VehicleProfile
+from .progress import MissionScorer
+
+TRUTH_DEVIATION = "/truth/deviation"
+"""The SITL's per-period course deviation (TRUE_DEV, deg), for evaluation."""
+TRUE_DEV_NAME = "TRUE_DEV"
+
+#: which estimator each planner is paired with (the paper's pairing)
+ESTIMATOR_FOR_PLANNER = {"mpse": "mpse", "dt-pomdp": "classical", "ta-pbvi": "window", "ta-despot": "window"}
+
+
+def enu_course_to_compass(course_rad: float) -> float:
+    """ENU course (counter-clockwise from east) → compass heading (clockwise from north) in [0, 2π)."""
+    return (math.pi / 2.0 - course_rad) % (2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class BrainSettings:
+    """Choices of one run: estimator and planner by name, with their options, and the prior ``T``."""
+
+    planner: str = "mpse"
+    estimator: str | None = None  # None: the planner's own (ESTIMATOR_FOR_PLANNER)
+    estimator_params: dict[str, Any] = field(default_factory=dict)
+    planner_options: dict[str, Any] = field(default_factory=dict)
+    prior_T: float = 0.5
+    belief_fix_window_s: float = 1.0
+    seed: int = 0
+
+    @property
+    def estimator_name(self) -> str:
+        return self.estimator or ESTIMATOR_FOR_PLANNER.get(self.planner, "mpse")
+
+
+@dataclass(frozen=True)
+class FixOutcome:
+    accepted: bool
+    reason: str = ""
+    decision_due: bool = False
+
+
+@dataclass(frozen=True)
+class DecisionRecord:
+    """What one decision step produced (everything the log and the metrics need)."""
+
+    t_s: float
+    T_hat: float
+    evidence: dict[str, Any]
+    action_index: int
+    action_label: str
+    course_rad: float
+    speed_mps: float
+    heading_rad: float
+    value: float
+    reference_bearing_rad: float
+    belief: dict[str, Any]
+    planner_info: dict[str, Any]
+    next_waypoint: int
+
+
+class MissionBrain:
+    """Pure mission logic on vehicle time; see the module docstring."""
+
+    def __init__(self, profile: VehicleProfile, mission: Mission, settings: BrainSettings | None = None) -> None:
+        self.profile = profile
+        self.settings = settings or BrainSettings()
+        s = self.settings
+        self.rng = np.random.default_rng(s.seed)
+        self.evidence = CourseEvidence(EvidenceConfig.from_profile(profile))
+        prior = (s.prior_T, 1.0 - s.prior_T)
+        self.estimator = make_estimator(s.estimator_name, profile.planner.delta_max, prior, **s.estimator_params)
+        self.T_hat = float(s.prior_T)
+        self.planner = make_planner(s.planner, **s.planner_options)
+        self.belief_model = TransitionModel.from_profile(profile)
+        self.belief: GridBelief | None = None
+        self.set_mission(mission)
+        self._recent: deque[tuple[float, float, float]] = deque()
+        self._last_fix_t: float | None = None
+        self.position: tuple[float, float] | None = None
+        self.next_decision_t: float | None = None
+        self._last_action: int | None = None
+        self._last_reference: float = 0.0
+
+    def set_mission(self, mission: Mission) -> None:
+        """Fly ``mission`` (before the first fix of the mission: e.g. a file loaded once home is known)."""
+        self.mission = mission
+        self.planner.reset(mission, self.profile)
+        self.scorer = MissionScorer(mission, self.profile.reward)
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_fix(self, t_s: float, east_m: float, north_m: float) -> FixOutcome:
+        """One fix at mission time ``t_s`` (s) in the local frame (m)."""
+        r = self.evidence.add_fix(t_s, east_m, north_m)
+        if not r.accepted:
+            return FixOutcome(False, r.reason)
+        track = self.evidence.estimate(t_s)
+        pos = (track.east_m, track.north_m) if track is not None else (east_m, north_m)
+        self.position = pos
+        self.scorer.observe(*pos)
+        self._recent.append((t_s, east_m, north_m))
+        while self._recent and self._recent[0][0] < t_s - self.settings.belief_fix_window_s:
+            self._recent.popleft()
+        self._last_fix_t = t_s
+        if self.next_decision_t is None:
+            self.next_decision_t = t_s
+        return FixOutcome(True, "", t_s >= self.next_decision_t - 1e-9)
+
+    @property
+    def done(self) -> bool:
+        return self.scorer.progress.done
+
+    # ------------------------------------------------------------------ decision
+
+    def _fix_for_belief(self, t_s: float) -> tuple[np.ndarray, float] | None:
+        """The recent fixes carried to ``t_s`` along the track velocity, as one fix of ``σ/√n``."""
+        if not self._recent:
+            return None
+        track = self.evidence.estimate(t_s)
+        v = np.zeros(2) if track is None else np.array([track.v_east_mps, track.v_north_mps])
+        pts = np.array([[e + v[0] * (t_s - t), n + v[1] * (t_s - t)] for t, e, n in self._recent])
+        return pts.mean(axis=0), self.profile.gps.sigma_m / math.sqrt(len(pts))
+
+    def decide(self, t_s: float) -> DecisionRecord:
+        """Close the step that ends at ``t_s``, update ``T̂`` and the belief, and choose the next action."""
+        ev_info: dict[str, Any] = {"usable": False, "reason": "first step"}
+        if self.evidence.step_open:
+            se = self.evidence.finish_step(t_s)
+            ev_info = {
+                "step_start_s": se.t_s,
+                "likelihood": [float(x) for x in se.likelihood],
+                "z": float(se.z),
+                "residual_deg": math.degrees(se.residual_rad) if math.isfinite(se.residual_rad) else None,
+                "sigma_deg": math.degrees(se.sigma_rad) if math.isfinite(se.sigma_rad) else None,
+                "n_fixes": int(se.n_fixes),
+                "usable": bool(se.usable),
+                "reason": se.reason,
+            }
+            if se.usable:
+                p = self.estimator.update(se.t_s, se.likelihood, se.z)
+                self.T_hat = float(np.clip(p[0], 0.0, 1.0))
+        fix = self._fix_for_belief(t_s)
+        progress = self.scorer.progress
+        if self.belief is None:
+            centre = fix[0] if fix is not None else np.zeros(2)
+            bearing = reference_bearing(self.mission, progress, centre)
+            self.belief = GridBelief.from_fix(
+                self.belief_model, centre, fix[1] if fix else self.profile.gps.sigma_m,
+                self.profile.planner.extent_m, bearing,
+            )
+        else:
+            if self._last_action is not None:
+                self.belief.predict(self._last_action, self.T_hat, self._last_reference)
+            if fix is not None:
+                self.belief.update(fix[0], fix[1])
+            bearing = reference_bearing(self.mission, progress, self.belief.mean_enu)
+            if abs(math.remainder(bearing - self.belief.grid.frame.bearing_rad, 2 * math.pi)) > 1e-9:
+                self.belief.recentre(bearing_rad=bearing)
+        decision = self.planner.decide(self.belief, t_s, self.T_hat, progress, self.rng)
+        self._last_action = decision.action_index
+        self._last_reference = decision.reference_bearing_rad
+        self.evidence.start_step(t_s, decision.course_rad, decision.speed_mps)
+        step = self.profile.decision_step_s
+        nd = self.next_decision_t if self.next_decision_t is not None else t_s
+        while nd <= t_s + 1e-9:
+            nd += step
+        self.next_decision_t = nd
+        return DecisionRecord(
+            t_s=t_s,
+            T_hat=self.T_hat,
+            evidence=ev_info,
+            action_index=decision.action_index,
+            action_label=self.profile.actions[decision.action_index].label,
+            course_rad=decision.course_rad,
+            speed_mps=decision.speed_mps,
+            heading_rad=enu_course_to_compass(decision.course_rad),
+            value=float(decision.value),
+            reference_bearing_rad=decision.reference_bearing_rad,
+            belief=self.belief.summary(),
+            planner_info=dict(decision.info),
+            next_waypoint=progress.next_index,
+        )
+
+
+# ====================================================================================== I/O loop
+
+
+@dataclass
+class RunResult:
+    summary: dict[str, Any]
+    end_reason: str
+    log_path: str | None
+
+
+class MissionController:
+    """Runs one mission against a vehicle; every record goes to ``log``.
+
+    ``wall_ns`` is the clock decision latency is measured with (fix arrival → setpoint send).
+    ``on_tick(t_mission_s, brain)`` is called about once per loop iteration (progress bars).
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        brain: MissionBrain,
+        log: LogWriter,
+        *,
+        duration_s: float,
+        lockstep: bool = False,
+        wall_ns: Callable[[], int] = time.perf_counter_ns,
+        on_tick: Callable[[float, MissionController], None] | None = None,
+        on_ready: Callable[[dict[str, Any]], None] | None = None,
+        mission_loader: Callable[[GeoOrigin], Mission] | None = None,
+        truth: bool = True,
+        wait_timeout_s: float = 60.0,
+        arm_timeout_s: float = 60.0,
+        log_path: str | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.brain = brain
+        self.log = log
+        self.duration_s = duration_s
+        self.lockstep = lockstep
+        self.wall_ns = wall_ns
+        self.on_tick = on_tick
+        self.on_ready = on_ready
+        self.mission_loader = mission_loader
+        self.truth = truth
+        self.wait_timeout_s = wait_timeout_s
+        self.arm_timeout_s = arm_timeout_s
+        self.log_path = log_path
+        self.origin: GeoOrigin | None = None
+        self.t0_boot_s: float | None = None
+        self._last_fix_boot_s: float | None = None
+        self._vehicle_ns = 0
+        self.end_reason = ""
+        self.metrics = RunMetrics(brain.mission, brain.profile.reward)
+        vehicle.link.add_tap(self._raw_tap)
+
+    # ------------------------------------------------------------------ logging helpers
+
+    def _now_ns(self) -> int:
+        v = self.vehicle
+        if v.sim_time_ns is not None:
+            self._vehicle_ns = max(self._vehicle_ns, int(v.sim_time_ns))
+        if v.boot_time_ms is not None:
+            self._vehicle_ns = max(self._vehicle_ns, int(v.boot_time_ms) * 1_000_000)
+        return self._vehicle_ns
+
+    def emit(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
+        """Log one record and score it: the replayer feeds the same records to the same metrics."""
+        self.log.write(topic, data, t_ns)
+        self.metrics.on_record(topic, data, t_ns)
+
+    def _raw_tap(self, frame: Any) -> None:
+        self.log.write_mavlink(frame.direction, frame.data, self._now_ns())
+
+    def event(self, kind: str, message: str, level: int = 2, **data: Any) -> None:
+        self.log.write(topics.EVENT, log_entry(self._now_ns(), message, level=level, kind=kind, data=data or None),
+                       self._now_ns())
+
+    def mission_time(self, boot_s: float) -> float:
+        return boot_s - (self.t0_boot_s or 0.0)
+
+    # ------------------------------------------------------------------ setup
+
+    def prepare(self) -> dict[str, Any]:
+        """Wait for heartbeat, 3D fix and home; request streams; return a safety summary."""
+        v = self.vehicle
+        state = v.wait_heartbeat(self.wait_timeout_s)
+        self.event("vehicle", f"{state.autopilot} {state.kind} sysid {state.sysid} in {state.mode}")
+        fix = v.wait_gps_fix(3, self.wait_timeout_s)
+        home = v.wait_home(self.wait_timeout_s)
+        self.origin = GeoOrigin(home.lat_deg, home.lon_deg, home.alt_m)
+        if self.mission_loader is not None:
+            self.brain.set_mission(self.mission_loader(self.origin))
+        self.metrics = RunMetrics(self.brain.mission, self.brain.profile.reward, self.origin)
+        self.log.add_metadata("mission", mission_to_metadata(self.brain.mission))
+        self.log.add_metadata("origin", {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m})
+        rates = {
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: self.brain.profile.gps.rate_hz,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+        }
+        if self.truth:
+            rates[mavlink.MAVLINK_MSG_ID_SIMSTATE] = 10.0
+        streams = v.request_streams(rates)
+        summary = {
+            "autopilot": str(state.autopilot),
+            "vehicle": str(state.kind),
+            "sysid": state.sysid,
+            "mode": state.mode,
+            "armed": state.armed,
+            "fix_type": fix.fix_type,
+            "satellites": fix.satellites,
+            "home": [home.lat_deg, home.lon_deg, home.alt_m],
+            "guided_mode": v.guided_mode_name,
+            "max_speed_mps": float(self.brain.profile.speeds.max()),
+            "decision_step_s": self.brain.profile.decision_step_s,
+            "mission_waypoints": int(len(self.brain.mission.waypoints)),
+            "duration_limit_s": self.duration_s,
+            "streams": {str(k): str(r) for k, r in streams.items()},
+        }
+        self.log.add_metadata("safety", summary)
+        return summary
+
+    def start(self) -> None:
+        """Enter GUIDED/OFFBOARD with a zero-speed setpoint, arm (retrying while pre-arm checks fail)."""
+        v = self.vehicle
+        bearing = self.brain.mission.leg_bearing(0)
+        v.start_guided(Setpoint(enu_course_to_compass(bearing), 0.0))
+        deadline_wall = time.monotonic() + self.arm_timeout_s
+        while True:
+            try:
+                # the ACK marks the moment the autopilot armed (its heartbeat may come up to 1 s later)
+                v.command(codec.cmd_arm(True, target_system=v.target_system, target_component=v.target_component or 1))
+                t_armed_ns = self._now_ns()
+                v.arm()  # already armed: ACCEPTED again, and waits for the heartbeat to show it
+                break
+            except (CommandRefused, WaitTimeout) as exc:
+                if time.monotonic() > deadline_wall:
+                    raise
+                self.event("arm_retry", f"arming refused, retrying: {exc}", level=3)
+                self._idle(1.0)
+        self.t0_boot_s = t_armed_ns / 1e9
+        self.event("mission_start", f"armed; mission clock starts at vehicle time {self.t0_boot_s:.3f} s")
+
+    def _idle(self, seconds: float) -> None:
+        """Let ``seconds`` of vehicle time pass while servicing the link."""
+        if self.lockstep:
+            end = self._now_ns() + int(seconds * 1e9)
+            while self._now_ns() < end:
+                self.vehicle.step()
+                self._handle_all(self.vehicle.poll(), self.wall_ns())
+        else:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                self._handle_all(self.vehicle.pump(0.05), self.wall_ns())
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self) -> RunResult:
+        """prepare → start → loop until the goal, the time limit, a takeover, a disarm or Ctrl-C → stop."""
+        try:
+            safety = self.prepare()
+            if self.on_ready is not None:
+                self.on_ready(safety)
+            self.start()
+            self.end_reason = self._loop()
+        except KeyboardInterrupt:
+            self.end_reason = "interrupted (Ctrl-C)"
+        finally:
+            self._finish()
+        return RunResult(self.summary(), self.end_reason, self.log_path)
+
+    def _loop(self) -> str:
+        v = self.vehicle
+        while True:
+            if self.lockstep:
+                v.step()
+                items = v.poll()
+            else:
+                items = v.pump(0.02)
+            arrival = self.wall_ns()
+            reason = self._handle_all(items, arrival)
+            if reason:
+                return reason
+            self.log.maybe_flush()
+            t = self.mission_time(self._now_ns() / 1e9)
+            if self.on_tick is not None:
+                self.on_tick(t, self)
+            if self.brain.done:
+                return "goal reached"
+            if t >= self.duration_s:
+                return f"time limit ({self.duration_s:g} s) reached"
+
+    def _handle_all(self, items: list[Any], arrival_ns: int) -> str:
+        reason = ""
+        for rec in items:
+            reason = self._handle(rec.item, arrival_ns) or reason
+        for ev in self.vehicle.drain_events():
+            level = 3 if ev.kind in (EventKind.LINK_LOST, EventKind.PILOT_TOOK_OVER, EventKind.COMMAND_REFUSED) else 2
+            self.event(str(ev.kind), ev.message, level=level, **ev.data)
+            if self.t0_boot_s is not None and ev.kind in (EventKind.PILOT_TOOK_OVER, EventKind.DISARMED):
+                reason = ev.message
+            if ev.kind is EventKind.COMMANDING_STOPPED and self.t0_boot_s is not None:
+                reason = reason or ev.message
+        return reason
+
+    def _handle(self, item: Any, arrival_ns: int) -> str:
+        if isinstance(item, codec.Fix):
+            self._on_fix(item, arrival_ns)
+        elif isinstance(item, codec.SimState) and self.truth and self.origin is not None:
+            t_ns = self._now_ns()
+            self.emit(topics.TRUTH_POSITION, location_fix(t_ns, item.lat_deg, item.lon_deg, 0.0, frame_id="truth"),
+                      t_ns)
+        elif isinstance(item, codec.NamedValue) and self.truth:
+            t_ns = self._now_ns()
+            if item.name == codec.TRUE_T_NAME:
+                self.emit(topics.TRUTH_T, {"t_s": self.mission_time(t_ns / 1e9), "T": item.value}, t_ns)
+            elif item.name == TRUE_DEV_NAME:
+                self.log.write(TRUTH_DEVIATION, {"t_s": self.mission_time(t_ns / 1e9), "deviation_deg": item.value},
+                               t_ns)
+        elif isinstance(item, codec.StatusText):
+            t_ns = self._now_ns()
+            self.log.write(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
+                                                        name="autopilot"), t_ns)
+        return ""
+
+    def _on_fix(self, fix: codec.Fix, arrival_ns: int) -> None:
+        if self.t0_boot_s is None or self.origin is None:
+            return  # before the mission: the vehicle facade tracks fixes itself
+        t_ns = int(fix.time_usec) * 1000
+        boot_s = t_ns / 1e9
+        reason = ""
+        if fix.fix_type < 3:
+            reason = f"no 3D fix (fix_type {fix.fix_type})"
+        elif not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)) or abs(fix.lat_deg) > 90 or abs(fix.lon_deg) > 180:
+            reason = f"invalid coordinates ({fix.lat_deg}, {fix.lon_deg})"
+        elif fix.time_usec <= 0:
+            reason = "no timestamp (time_usec 0)"
+        elif self._last_fix_boot_s is not None and boot_s <= self._last_fix_boot_s:
+            reason = f"time went backwards ({boot_s:.3f} s after {self._last_fix_boot_s:.3f} s)"
+        t = self.mission_time(boot_s)
+        if reason:
+            self._log_rejected(fix, t, reason)
+            return
+        e, n, _ = self.origin.to_enu(fix.lat_deg, fix.lon_deg)
+        out = self.brain.on_fix(t, e, n)
+        if not out.accepted:
+            self._log_rejected(fix, t, out.reason)
+            return
+        self._last_fix_boot_s = boot_s
+        self._vehicle_ns = max(self._vehicle_ns, t_ns)
+        sigma = fix.h_acc_m if fix.h_acc_m else self.brain.profile.gps.sigma_m
+        self.emit(topics.FIX, location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=sigma), t_ns)
+        if self.brain.position is not None:
+            self.emit(TRACK, {"t_s": t, "east_m": self.brain.position[0], "north_m": self.brain.position[1]}, t_ns)
+        if out.decision_due and t >= 0.0:
+            self._decide(t, t_ns, arrival_ns)
+
+    def _log_rejected(self, fix: codec.Fix, t: float, reason: str) -> None:
+        t_ns = self._now_ns()
+        self.emit(topics.FIX_REJECTED, {
+            "t_s": t, "reason": reason, "fix_type": fix.fix_type, "time_usec": fix.time_usec,
+            "latitude": fix.lat_deg if math.isfinite(fix.lat_deg) else None,
+            "longitude": fix.lon_deg if math.isfinite(fix.lon_deg) else None,
+        }, t_ns)
+
+    def _decide(self, t: float, t_ns: int, arrival_ns: int) -> None:
+        rec = self.brain.decide(t)
+        sp = Setpoint(rec.heading_rad, rec.speed_mps)
+        sent = self.vehicle.send_setpoint(sp)
+        latency_ms = (self.wall_ns() - arrival_ns) / 1e6
+        self.log.write(topics.ESTIMATE, {"t_s": t, "T_hat": rec.T_hat, "estimator": self.brain.settings.estimator_name,
+                                         **rec.evidence}, t_ns)
+        self.log.write(topics.BELIEF, {"t_s": t, **rec.belief}, t_ns)
+        self.emit(topics.DECISION, {
+            "t_s": t, "action": rec.action_index, "label": rec.action_label, "value": rec.value,
+            "latency_ms": latency_ms, "planner": self.brain.settings.planner, "T_hat": rec.T_hat,
+            "next_waypoint": rec.next_waypoint, "course_rad": rec.course_rad, "speed_mps": rec.speed_mps,
+            "info": rec.planner_info,
+        }, t_ns)
+        self.log.write(topics.SETPOINT, {"t_s": t, "heading_rad": sp.heading_rad, "speed_mps": sp.speed_mps,
+                                         "sent": sent}, t_ns)
+
+    # ------------------------------------------------------------------ stop
+
+    def _finish(self) -> None:
+        v = self.vehicle
+        try:
+            v.stop_commanding("mission ended")
+            if v.state is not None and v.link_ok and v.armed:
+                try:
+                    v.hold(timeout_s=5.0)
+                    self.event("hold", "vehicle left in HOLD")
+                except (TvpomdpError, OSError) as exc:
+                    self.event("hold_failed", f"could not switch to HOLD: {exc}", level=3)
+        finally:
+            try:
+                self.log.add_metadata("summary", {**self.summary(), "end_reason": self.end_reason})
+            finally:
+                self.log.close()
+
+    def summary(self) -> dict[str, Any]:
+        return self.metrics.summary()

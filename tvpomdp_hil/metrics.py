@@ -1,0 +1,167 @@
+"""Run metrics, accumulated from a stream of run events: the same code scores a live run and its log.
+
+The controller feeds a :class:`RunMetrics` as the mission goes; the replayer feeds a fresh one from
+the MCAP records of that run. Equal figures from both are how a postmortem knows the log is whole.
+
+Figures (the paper's, plus what an operator needs):
+
+- ``mae``: mean over decision steps of ``|T̂_t − T_t|``, ``T_t`` the latest ground-truth value the
+  simulator published before the decision (``None`` without ground truth, e.g. a real vehicle);
+- ``waypoints_reached`` / ``waypoints_total``, ``goal_reached``: scored on the true position when the
+  simulator sends it, otherwise on the controller's own estimate (``scored_on`` says which);
+- ``cost``: the paper's "cost incurred" (per decision step −1 in ``H_safe``, −10 outside, +5 at the
+  goal), scored on the same position;
+- decision latency percentiles (ms, fix arrival to setpoint send), fixes accepted and rejected,
+  mission duration.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .geodesy import GeoOrigin
+from .mcaplog import topics
+from .missions import Mission
+from .profiles import RewardSpec
+from .progress import MissionScorer
+
+TRACK = "/track"
+"""The controller's filtered position (ENU m) after each accepted fix, ``tvpomdp.Track``."""
+
+
+@dataclass
+class RunMetrics:
+    """Accumulates one run's figures from its events (see module docstring)."""
+
+    mission: Mission
+    reward: RewardSpec
+    origin: GeoOrigin | None = None
+    truth_scorer: MissionScorer = field(init=False)
+    estimate_scorer: MissionScorer = field(init=False)
+    errors: list[float] = field(default_factory=list)
+    latencies_ms: list[float] = field(default_factory=list)
+    fixes: int = 0
+    fixes_rejected: int = 0
+    decisions: int = 0
+    truth_T: float | None = None
+    truth_position: tuple[float, float] | None = None
+    estimate_position: tuple[float, float] | None = None
+    start_s: float | None = None
+    end_s: float | None = None
+    truncated: bool = False
+
+    def __post_init__(self) -> None:
+        self.truth_scorer = MissionScorer(self.mission, self.reward)
+        self.estimate_scorer = MissionScorer(self.mission, self.reward)
+
+    def _seen(self, t_s: float) -> None:
+        if self.start_s is None:
+            self.start_s = t_s
+        self.end_s = t_s if self.end_s is None else max(self.end_s, t_s)
+
+    def on_fix(self, t_s: float, accepted: bool) -> None:
+        """A fix arrived (accepted into the estimator, or rejected)."""
+        if accepted:
+            self.fixes += 1
+        else:
+            self.fixes_rejected += 1
+
+    def on_truth_T(self, t_s: float, value: float) -> None:
+        if math.isfinite(value):
+            self.truth_T = value
+
+    def on_truth_position(self, t_s: float, east_m: float, north_m: float) -> None:
+        self.truth_position = (east_m, north_m)
+        self.truth_scorer.observe(east_m, north_m)
+
+    def on_decision(self, t_s: float, T_hat: float, latency_ms: float | None) -> None:
+        """A decision step: charge its step cost, and its estimation error when truth is known."""
+        self.decisions += 1
+        self._seen(t_s)
+        if latency_ms is not None:
+            self.latencies_ms.append(latency_ms)
+        if self.truth_T is not None:
+            self.errors.append(abs(T_hat - self.truth_T))
+        if self.truth_position is not None:
+            self.truth_scorer.step(*self.truth_position)
+        if self.estimate_position is not None:
+            self.estimate_scorer.step(*self.estimate_position)
+
+    def on_record(self, topic: str, data: Any, t_ns: int) -> None:
+        """Feed one log record (the live loop and the replayer both call this, in log order)."""
+        if topic == topics.FIX:
+            self.on_fix(t_ns / 1e9, True)
+        elif topic == TRACK:
+            self.on_track(data["t_s"], data["east_m"], data["north_m"])
+        elif topic == topics.FIX_REJECTED:
+            self.on_fix(data.get("t_s", 0.0), False)
+        elif topic == topics.TRUTH_T:
+            self.on_truth_T(data["t_s"], float(data["T"]))
+        elif topic == topics.TRUTH_POSITION and self.origin is not None:
+            e, n, _ = self.origin.to_enu(data["latitude"], data["longitude"])
+            self.on_truth_position(t_ns / 1e9, e, n)
+        elif topic == topics.DECISION:
+            self.on_decision(data["t_s"], float(data["T_hat"]), data.get("latency_ms"))
+
+    def on_track(self, t_s: float, east_m: float, north_m: float) -> None:
+        """The controller's filtered position after an accepted fix: advances the estimate-based score."""
+        self._seen(t_s)
+        self.estimate_position = (east_m, north_m)
+        self.estimate_scorer.observe(east_m, north_m)
+
+    @property
+    def scorer(self) -> MissionScorer:
+        """The truth scorer when ground truth was seen, else the estimate scorer."""
+        return self.truth_scorer if self.truth_position is not None else self.estimate_scorer
+
+    def summary(self) -> dict[str, Any]:
+        sc = self.scorer
+        lat = np.asarray(self.latencies_ms, dtype=float)
+        return {
+            "mae": float(np.mean(self.errors)) if self.errors else None,
+            "waypoints_reached": sc.progress.waypoints_reached,
+            "waypoints_total": sc.waypoints_total,
+            "goal_reached": sc.progress.goal_reached,
+            "cost": sc.progress.cost,
+            "reward": sc.progress.reward,
+            "unsafe_steps": sc.progress.unsafe_steps,
+            "scored_on": "truth" if self.truth_position is not None else "estimate",
+            "decisions": self.decisions,
+            "decision_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+            "decision_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+            "fixes": self.fixes,
+            "fixes_rejected": self.fixes_rejected,
+            "duration_s": (self.end_s - self.start_s) if self.start_s is not None and self.end_s is not None else 0.0,
+            "truncated": self.truncated,
+        }
+
+
+def mission_to_metadata(mission: Mission) -> dict[str, Any]:
+    return {
+        "kind": mission.kind,
+        "waypoints": mission.waypoints.tolist(),
+        "start": mission.start.tolist(),
+        "corridor_centerline": None if mission.corridor_centerline is None else mission.corridor_centerline.tolist(),
+        "corridor_half_width_m": mission.corridor_half_width_m,
+    }
+
+
+def mission_from_metadata(meta: dict[str, Any]) -> Mission:
+    def arr(v: Any) -> Any:
+        return json.loads(v) if isinstance(v, str) else v
+
+    cl = arr(meta.get("corridor_centerline"))
+    return Mission(
+        str(meta["kind"]),
+        np.asarray(arr(meta["waypoints"]), dtype=float),
+        np.asarray(arr(meta["start"]), dtype=float),
+        None if cl is None else np.asarray(cl, dtype=float),
+        float(arr(meta.get("corridor_half_width_m", 0.0))),
+    )
+
+
