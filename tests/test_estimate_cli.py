@@ -132,3 +132,11 @@ def test_missing_estimation_package_is_a_clear_error(monkeypatch: pytest.MonkeyP
     assert main(["estimate", "--schedule", "usv-s2", "--seeds", "1", "--steps", "2"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "tvpomdp_hil.estimation" in err and "make_estimator" in err
+
+
+def test_step_override_rescales_delta_max(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["estimate", "--schedule", "rover-s2", "--seeds", "2", "--step-s", "60", "--json", "--estimators", "window"])
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert res["step_s"] == 60.0 and res["steps"] == 24
+    assert res["delta_max"] == pytest.approx(0.04)  # the schedule's 0.02 per 30 s step

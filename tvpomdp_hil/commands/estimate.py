@@ -71,6 +71,7 @@ class BenchSetup:
     step_s: float
     gps_sigma_m: float
     gps_rate_hz: float
+    delta_max: float  # per decision step of step_s (the schedule's, rescaled if --step-s changed the step)
 
 
 def _default_mission(profile: VehicleProfile) -> Mission:
@@ -102,11 +103,13 @@ def resolve_setup(vehicle: str | None, schedule: str, step_s: float | None) -> B
     profile = load_profile(veh)
     if step_s is not None and not (math.isfinite(step_s) and step_s > 0):
         raise ConfigError(f"--step-s must be > 0, got {step_s}")
-    step = step_s or (scenario.disturbance_period_s if scenario else None) or profile.decision_step_s
+    native = (scenario.disturbance_period_s if scenario else None) or profile.decision_step_s
+    step = step_s or native
     sigma = scenario.gps_sigma_m if scenario and scenario.gps_sigma_m is not None else profile.gps.sigma_m
     rate = scenario.gps_rate_hz if scenario and scenario.gps_rate_hz else profile.gps.rate_hz
     mission = scenario.mission if scenario else _default_mission(profile)
-    return BenchSetup(profile, sched, mission, name, float(step), float(sigma), float(rate))
+    delta = min(1.0, sched.delta_max * step / native)
+    return BenchSetup(profile, sched, mission, name, float(step), float(sigma), float(rate), delta)
 
 
 def parse_overrides(items: list[str], known: list[str]) -> dict[str, dict[str, Any]]:
@@ -195,11 +198,11 @@ def bench(
         for name in names:
             params: dict[str, Any] = {"step_dt": step_unit[time_base]} if name == "mpse" else {}
             params.update((overrides or {}).get(name, {}))
-            est = make_estimator(name, setup.schedule.delta_max, (prior, 1.0 - prior), **params)
+            est = make_estimator(name, setup.delta_max, (prior, 1.0 - prior), **params)
             t_hat = run_estimator_on(est, ro, times)
             maes[name].append(float(np.mean(np.abs(t_hat - ro.true_T))))
             if oracle:
-                est = make_estimator(name, setup.schedule.delta_max, (prior, 1.0 - prior), **params)
+                est = make_estimator(name, setup.delta_max, (prior, 1.0 - prior), **params)
                 t_hat = run_estimator_on(est, ro, times, oracle=True)
                 maes_oracle[name].append(float(np.mean(np.abs(t_hat - ro.true_T))))
         lks.append(ro.likelihoods[ro.usable])
@@ -230,7 +233,7 @@ def bench(
         "first_seed": first_seed,
         "steps": n_steps,
         "step_s": setup.step_s,
-        "delta_max": setup.schedule.delta_max,
+        "delta_max": setup.delta_max,
         "prior": prior,
         "time_base": time_base,
         "overrides": overrides or {},
