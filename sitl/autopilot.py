@@ -72,6 +72,7 @@ YAW_RATE_IGNORE = 1 << 11
 ATT_BODY_YAW_RATE_IGNORE = 1 << 2
 ATT_THROTTLE_IGNORE = 1 << 6
 
+PREARM_REPORT_PERIOD_S = 30.0  # a disarmed vehicle failing its checks says why this often
 ARM_MAGIC_FORCE = 2989
 ARM_MAGIC_FORCE_ANY = 21196
 
@@ -156,6 +157,7 @@ class Autopilot:
         self.fs_start_s = 0.0
         self.fs_triggered = False
         self._fs_next_check_s = 0.0
+        self._next_prearm_report_s = PREARM_REPORT_PERIOD_S
         self.target: GuidedTarget | None = None
         self.nav_target: tuple[float, float] | None = None  # current location target of any mode
         self.mission_wps: list[tuple[float, float]] = []  # AUTO: seq 1.. as local NE
@@ -507,6 +509,11 @@ class Autopilot:
             self._fs_next_check_s = now_s + 0.1
             self._failsafe_check()
         self._guided_timeout_check()
+        if not self.armed and now_s >= self._next_prearm_report_s:
+            self._next_prearm_report_s = now_s + PREARM_REPORT_PERIOD_S
+            why = self.prearm_failure()
+            if why is not None and self.mode != Mode.INITIALISING:
+                self.say(Severity.CRITICAL, f"PreArm: {why}")
         act = self._control(est)
         self.last_actuation = act
         return act

@@ -298,7 +298,7 @@ class SitlServer(MessageHandlers):
         self.set_speedup(self._speedup)
         try:
             if self.opts.lockstep:
-                self.advance_once_at_boot()
+                self._announce_boot()
                 while not self._done(wall0):
                     self.poll(0.2)
             else:
@@ -320,8 +320,8 @@ class SitlServer(MessageHandlers):
                 ep.close()
         return 0
 
-    def advance_once_at_boot(self) -> None:
-        """Lockstep starts at t = 0 with the boot heartbeat already on the wire."""
+    def _announce_boot(self) -> None:
+        """Lockstep starts frozen at t = 0 with the boot heartbeat on the wire."""
         self.broadcast(self.tele.heartbeat())
         self._next_hb_us = 1_000_000
 

@@ -54,6 +54,7 @@ def _guided_armed(g: Gcs) -> None:
     g.heartbeat(lambda m: m.base_mode & 128)
 
 
+@pytest.mark.slow
 def test_boat_velocity_heading_and_loiter_after_timeout(gcs: Gcs) -> None:
     _guided_armed(gcs)
     last = [0.0]
@@ -225,6 +226,7 @@ def test_home_flag_manual_rc_override_and_clean_sigterm() -> None:
         assert any(line.startswith("sitl: stopped at sim") for line in s.lines)
 
 
+@pytest.mark.slow
 def test_cli_verb_and_bad_flags() -> None:
     exe = shutil.which("tvpomdp-hil", path=str(ROOT / ".venv" / "bin")) or shutil.which("tvpomdp-hil")
     cmd = [exe] if exe else [sys.executable, "-m", "tvpomdp_hil"]

@@ -70,6 +70,7 @@ def _run(seed: int, frames: int) -> list[tuple]:
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.slow
 def test_lockstep_same_seed_identical_run() -> None:
     a = _run(21, 300)
     b = _run(21, 300)
@@ -85,3 +86,19 @@ def test_lockstep_same_seed_identical_run() -> None:
     gps_a = [r for r in a if r[1] == "GPS_RAW_INT" and r[0] <= 120]
     gps_c = [r for r in c if r[1] == "GPS_RAW_INT"]
     assert gps_a != gps_c  # another seed, another noise draw
+
+
+@pytest.mark.timeout(60)
+def test_lockstep_clock_survives_total_link_loss() -> None:
+    """The lockstep TIMESYNC pair bypasses fault injection: with 100 % loss both ways the clock still
+    steps, and nothing else gets through."""
+    args = ["--vehicle", "turtlebot", "--lockstep", "--loss-out", "100", "--loss-in", "100", "--max-wall-s", "30"]
+    with SitlProcess(args) as s:
+        c = LockstepClient(s.tcp_url)
+        try:
+            rec: list[tuple] = []
+            for i in range(30):
+                assert c.step(rec) == (i + 1) * 100_000_000
+            assert [r[1] for r in rec] == ["HEARTBEAT"]  # only the hello on the first packet
+        finally:
+            c.m.close()

@@ -144,6 +144,11 @@ def test_arming_checks_and_force_values() -> None:
     b = _ap(ARMING_CHECK=0)
     b.gps_fix_ok = False
     assert b.arm() == ap_mod.ACCEPTED
+    c = _ap()
+    c.gps_fix_ok = False
+    for i in range(1, 3100):
+        c.update(i * 0.02, EST)
+    assert c.texts.count((2, "PreArm: Need 3D Fix")) == 2  # every 30 s while disarmed (at 30 s and 60 s)
 
 
 @pytest.mark.parametrize(
