@@ -14,7 +14,7 @@ from tvpomdp_hil.scenarios import Home, load_scenario
 from .links import parse_link
 from .params import make_param_store
 from .server import ServerOptions, SitlServer
-from .vehicle import SimConfig
+from .vehicle import ExtraFaultWindows, SimConfig
 
 DEFAULT_LINK = "tcpin:127.0.0.1:5760"
 DEFAULT_SCENARIO = {"usv": "usv-s1", "turtlebot": "rover-s1"}
@@ -47,11 +47,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--jitter-ms", type=float, default=None, metavar="MS", help="uniform extra latency (SIM_MAV_JIT_MS)")
     f.add_argument("--dup", type=float, default=None, metavar="PCT", help="outgoing duplication (SIM_MAV_DUP_PCT)")
     f.add_argument("--corrupt", type=float, default=None, metavar="PCT", help="outgoing byte corruption (SIM_MAV_CORR_PCT)")
-    f.add_argument("--outage", default=None, metavar="START,DUR", help="link outage window (SIM_MAV_OUTAGE_T/D)")
-    f.add_argument("--gps-dropout", default=None, metavar="START,DUR[,silent]", help="no fix (fix_type 1), or no GPS_RAW_INT with ',silent'")
-    f.add_argument("--gps-glitch", default=None, metavar="START,DUR,NORTH_M,EAST_M", help="position jump window (SIM_GPS_GLT_*)")
-    f.add_argument("--gps-bad", default=None, metavar="START,DUR,KIND",
-                   help="bad fixes: kind 1 lat/lon INT32_MAX, 2 fix_type 2, 3 time backwards, 4 fix_type 0")
+    f.add_argument("--outage", action="append", default=[], metavar="START,DUR", help="link outage window (SIM_MAV_OUTAGE_T/D); repeatable")
+    f.add_argument("--gps-dropout", action="append", default=[], metavar="START,DUR[,silent]", help="no fix (fix_type 1), or no GPS_RAW_INT with ',silent'; repeatable")
+    f.add_argument("--gps-glitch", action="append", default=[], metavar="START,DUR,NORTH_M,EAST_M", help="position jump window (SIM_GPS_GLT_*); repeatable")
+    f.add_argument("--gps-bad", action="append", default=[], metavar="START,DUR,KIND",
+                   help="bad fixes: kind 1 lat/lon INT32_MAX, 2 fix_type 2, 3 time backwards, 4 fix_type 0; repeatable")
     f.add_argument("--gps-bad-pct", type=float, default=None, metavar="PCT", help="random bad fixes (SIM_GPS_BAD_PCT)")
 
 
@@ -73,7 +73,7 @@ def _num(flag: str, s: str) -> float:
 
 
 def param_overrides(args: argparse.Namespace) -> dict[str, float]:
-    """Every flag that maps to a parameter, then --param NAME=VALUE (which wins)."""
+    """Every single-valued flag that maps to a parameter."""
     o: dict[str, float] = {}
     simple = {
         "gps_sigma": "SIM_GPS1_HSIGMA", "gps_hz": "SIM_GPS1_HZ", "true_t": "SIM_DIST_T_OVR", "loss_out": "SIM_MAV_LOSS_OUT",
@@ -86,24 +86,44 @@ def param_overrides(args: argparse.Namespace) -> dict[str, float]:
             o[name] = float(v)
     if args.no_disturbance:
         o["SIM_DIST_ENABLE"] = 0
-    if args.outage:
-        a = _floats("--outage", args.outage, 2, 2)
-        o["SIM_MAV_OUTAGE_T"], o["SIM_MAV_OUTAGE_D"] = _num("--outage", a[0]), _num("--outage", a[1])
-    if args.gps_dropout:
-        a = _floats("--gps-dropout", args.gps_dropout, 2, 3)
-        o["SIM_GPS_DROP_T"], o["SIM_GPS_DROP_D"] = _num("--gps-dropout", a[0]), _num("--gps-dropout", a[1])
-        if len(a) == 3:
-            if a[2] != "silent":
-                raise ConfigError(f"--gps-dropout: third value must be 'silent', got {a[2]!r}")
-            o["SIM_GPS_DROP_TYP"] = 1
-    if args.gps_glitch:
-        a = [_num("--gps-glitch", x) for x in _floats("--gps-glitch", args.gps_glitch, 4, 4)]
-        o["SIM_GPS_GLT_T"], o["SIM_GPS_GLT_D"], o["SIM_GPS_GLT_N"], o["SIM_GPS_GLT_E"] = a
-    if args.gps_bad:
-        a = [_num("--gps-bad", x) for x in _floats("--gps-bad", args.gps_bad, 3, 3)]
-        if int(a[2]) not in (1, 2, 3, 4):
-            raise ConfigError(f"--gps-bad: kind must be 1..4, got {a[2]:g}")
-        o["SIM_GPS_BAD_T"], o["SIM_GPS_BAD_D"], o["SIM_GPS_BAD_KIND"] = a
+    return o
+
+
+def fault_windows(args: argparse.Namespace) -> tuple[dict[str, float], ExtraFaultWindows]:
+    """Repeatable window flags: the first of each kind sets its SIM_* parameters, the rest are extra."""
+    o: dict[str, float] = {}
+    outages = [tuple(_num("--outage", x) for x in _floats("--outage", w, 2, 2)) for w in args.outage]
+    drops = []
+    for w in args.gps_dropout:
+        a = _floats("--gps-dropout", w, 2, 3)
+        if len(a) == 3 and a[2] != "silent":
+            raise ConfigError(f"--gps-dropout: third value must be 'silent', got {a[2]!r}")
+        drops.append((_num("--gps-dropout", a[0]), _num("--gps-dropout", a[1]), len(a) == 3))
+    glitches = [tuple(_num("--gps-glitch", x) for x in _floats("--gps-glitch", w, 4, 4)) for w in args.gps_glitch]
+    bads = []
+    for w in args.gps_bad:
+        a = [_num("--gps-bad", x) for x in _floats("--gps-bad", w, 3, 3)]
+        if int(a[2]) not in (1, 2, 3, 4) or a[2] != int(a[2]):
+            raise ConfigError(f"--gps-bad {w!r}: kind must be 1..4, got {a[2]:g}")
+        bads.append((a[0], a[1], int(a[2])))
+    if outages:
+        o["SIM_MAV_OUTAGE_T"], o["SIM_MAV_OUTAGE_D"] = outages[0]
+    if drops:
+        o["SIM_GPS_DROP_T"], o["SIM_GPS_DROP_D"] = drops[0][:2]
+        o["SIM_GPS_DROP_TYP"] = 1 if drops[0][2] else 0
+    if glitches:
+        o["SIM_GPS_GLT_T"], o["SIM_GPS_GLT_D"], o["SIM_GPS_GLT_N"], o["SIM_GPS_GLT_E"] = glitches[0]
+    if bads:
+        o["SIM_GPS_BAD_T"], o["SIM_GPS_BAD_D"], o["SIM_GPS_BAD_KIND"] = bads[0]
+    extra = ExtraFaultWindows(
+        gps_drops=tuple(drops[1:]), gps_glitches=tuple(glitches[1:]),  # type: ignore[arg-type]
+        gps_bads=tuple(bads[1:]), outages=tuple(outages[1:]),  # type: ignore[arg-type]
+    )
+    return o, extra
+
+
+def param_assignments(args: argparse.Namespace) -> dict[str, float]:
+    o: dict[str, float] = {}
     for kv in args.param:
         if "=" not in kv:
             raise ConfigError(f"--param {kv!r}: expected NAME=VALUE")
@@ -126,6 +146,9 @@ def build_server(args: argparse.Namespace) -> SitlServer:
             raise ConfigError(f"--home {args.home!r}: latitude/longitude out of range")
         home = Home(a[0], a[1], a[2], a[3])
     overrides = param_overrides(args)
+    window_params, extra = fault_windows(args)
+    overrides.update(window_params)
+    overrides.update(param_assignments(args))  # --param wins
     overrides.setdefault("SIM_SPEEDUP", 0.0 if math.isinf(args.speedup) else args.speedup)
     unknown = sorted(set(overrides) - set(make_param_store(profile.frame).names))
     if unknown:
@@ -135,7 +158,7 @@ def build_server(args: argparse.Namespace) -> SitlServer:
     if args.speedup < 0 or math.isnan(args.speedup):
         raise ConfigError(f"--speedup must be >= 0, got {args.speedup}")
     links = [parse_link(u) for u in (args.link or [DEFAULT_LINK])]
-    cfg = SimConfig(profile, scenario, seed=args.seed, home=home, param_overrides=overrides)
+    cfg = SimConfig(profile, scenario, seed=args.seed, home=home, param_overrides=overrides, extra_faults=extra)
     opts = ServerOptions(
         links=links, speedup=overrides["SIM_SPEEDUP"], lockstep=args.lockstep, lockstep_frame_us=args.lockstep_frame_ms * 1000,
         duration_s=args.duration, max_wall_s=args.max_wall_s,

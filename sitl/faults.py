@@ -26,21 +26,21 @@ class LinkFaultConfig:
     jitter_ms: float = 0.0
     dup_pct: float = 0.0
     corrupt_pct: float = 0.0
-    outage_start_s: float = 0.0
-    outage_dur_s: float = 0.0
+    outages: tuple[tuple[float, float], ...] = ()  # (start s, duration s)
 
     @classmethod
-    def from_params(cls, p: ParamStore) -> LinkFaultConfig:
+    def from_params(cls, p: ParamStore, extra_outages: tuple[tuple[float, float], ...] = ()) -> LinkFaultConfig:
+        outages = tuple(w for w in ((p["SIM_MAV_OUTAGE_T"], p["SIM_MAV_OUTAGE_D"]), *extra_outages) if w[1] > 0)
         return cls(
             p["SIM_MAV_LOSS_OUT"], p["SIM_MAV_LOSS_IN"], p["SIM_MAV_LAT_MS"], p["SIM_MAV_JIT_MS"],
-            p["SIM_MAV_DUP_PCT"], p["SIM_MAV_CORR_PCT"], p["SIM_MAV_OUTAGE_T"], p["SIM_MAV_OUTAGE_D"],
+            p["SIM_MAV_DUP_PCT"], p["SIM_MAV_CORR_PCT"], outages,
         )
 
     @property
     def clean(self) -> bool:
         return (
             self.loss_out_pct <= 0 and self.loss_in_pct <= 0 and self.latency_ms <= 0 and self.jitter_ms <= 0
-            and self.dup_pct <= 0 and self.corrupt_pct <= 0 and self.outage_dur_s <= 0
+            and self.dup_pct <= 0 and self.corrupt_pct <= 0 and not self.outages
         )
 
 
@@ -62,9 +62,8 @@ class LinkFaults:
         self.counters = FaultCounters()
 
     def in_outage(self, now_us: int) -> bool:
-        c = self.cfg
         t = now_us * 1e-6
-        return c.outage_dur_s > 0 and c.outage_start_s <= t < c.outage_start_s + c.outage_dur_s
+        return any(d > 0 and t0 <= t < t0 + d for t0, d in self.cfg.outages)
 
     def _pct(self, pct: float) -> bool:
         return pct > 0 and float(self.rng.random()) * 100.0 < pct

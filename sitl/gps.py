@@ -29,20 +29,18 @@ BAD_INVALID_LATLON, BAD_FIX2D, BAD_TIME_BACK, BAD_NOFIX = 1, 2, 3, 4
 
 @dataclass(frozen=True, slots=True)
 class GpsFaults:
-    """Fault windows in simulated seconds since boot (duration 0 = off)."""
+    """Fault windows in simulated seconds since boot; any number of each (a duration of 0 is off).
+
+    ``drops``: (start, duration, silent); ``glitches``: (start, duration, north m, east m);
+    ``bads``: (start, duration, kind); plus ArduPilot's static offsets in degrees and a random
+    percentage of bad fixes of kind ``bad_kind``."""
 
     enabled: bool = True
-    drop_start_s: float = 0.0
-    drop_dur_s: float = 0.0
-    drop_silent: bool = False
-    glitch_start_s: float = 0.0
-    glitch_dur_s: float = 0.0
-    glitch_north_m: float = 0.0
-    glitch_east_m: float = 0.0
-    glitch_lat_deg: float = 0.0  # SIM_GPS1_GLTCH_X/Y: ArduPilot's static offsets in degrees
+    drops: tuple[tuple[float, float, bool], ...] = ()
+    glitches: tuple[tuple[float, float, float, float], ...] = ()
+    bads: tuple[tuple[float, float, int], ...] = ()
+    glitch_lat_deg: float = 0.0  # SIM_GPS1_GLTCH_X/Y
     glitch_lon_deg: float = 0.0
-    bad_start_s: float = 0.0
-    bad_dur_s: float = 0.0
     bad_kind: int = BAD_INVALID_LATLON
     bad_pct: float = 0.0
 
@@ -99,9 +97,10 @@ def sample_fix(
     vn = vn_mps + vel_sigma_mps * float(z[2])
     ve = ve_mps + vel_sigma_mps * float(z[3])
     bad_draw = float(rng.random())
-    if _in(t, faults.glitch_start_s, faults.glitch_dur_s):
-        n += faults.glitch_north_m
-        e += faults.glitch_east_m
+    for g0, gd, gn, ge in faults.glitches:
+        if _in(t, g0, gd):
+            n += gn
+            e += ge
     lat, lon, alt = frame.to_geodetic(n, e, down_m)
     lat += faults.glitch_lat_deg
     lon += faults.glitch_lon_deg
@@ -114,9 +113,15 @@ def sample_fix(
         int(round(speed * 100.0)), int(round(cog * 100.0)) % 36000, 10, h_acc, 300,
         int(round(vel_sigma_mps * 1000.0)), n, e, vn, ve, True,
     )
-    if not faults.enabled or _in(t, faults.drop_start_s, faults.drop_dur_s):
-        return _no_fix(t_us, send=not faults.drop_silent and faults.enabled)
-    if _in(t, faults.bad_start_s, faults.bad_dur_s) or bad_draw * 100.0 < faults.bad_pct:
+    if not faults.enabled:
+        return _no_fix(t_us, send=False)
+    for d0, dd, silent in faults.drops:
+        if _in(t, d0, dd):
+            return _no_fix(t_us, send=not silent)
+    for b0, bd, kind in faults.bads:
+        if _in(t, b0, bd):
+            return _bad(fix, kind, last_time_us)
+    if bad_draw * 100.0 < faults.bad_pct:
         return _bad(fix, faults.bad_kind, last_time_us)
     return fix
 

@@ -65,7 +65,7 @@ class SitlServer(MessageHandlers):
         epoch = opts.epoch_us if opts.epoch_us is not None else int(time.time() * 1e6)
         self.tele = Telemetry(self.sim, epoch)
         self.sel = selectors.DefaultSelector()
-        self.faults = LinkFaults(cfg.seed, LinkFaultConfig.from_params(self.p))
+        self.faults = LinkFaults(cfg.seed, LinkFaultConfig.from_params(self.p, cfg.extra_faults.outages))
         self.p.subscribe(self._on_param)
         gps_iv = int(round(1e6 / max(1.0, self.p["SIM_GPS1_HZ"])))
         self.endpoints: list[Endpoint] = [open_endpoint(s, self.sel, gps_iv) for s in opts.links]
@@ -212,7 +212,7 @@ class SitlServer(MessageHandlers):
     # ================================================================== parameters
     def _on_param(self, name: str, value: float) -> None:
         if name in FAULT_KEYS:
-            self.faults.cfg = LinkFaultConfig.from_params(self.p)
+            self.faults.cfg = LinkFaultConfig.from_params(self.p, self.sim.cfg.extra_faults.outages)
         elif name == "SIM_SPEEDUP" and not self.opts.lockstep:
             self.set_speedup(value)
 

@@ -60,6 +60,16 @@ def vehicle_defaults(profile: VehicleProfile, scenario: Scenario) -> dict[str, f
     return d
 
 
+@dataclass(frozen=True)
+class ExtraFaultWindows:
+    """Fault windows beyond the one each SIM_* parameter set describes (repeated CLI flags)."""
+
+    gps_drops: tuple[tuple[float, float, bool], ...] = ()
+    gps_glitches: tuple[tuple[float, float, float, float], ...] = ()
+    gps_bads: tuple[tuple[float, float, int], ...] = ()
+    outages: tuple[tuple[float, float], ...] = ()
+
+
 @dataclass
 class SimConfig:
     profile: VehicleProfile
@@ -68,6 +78,7 @@ class SimConfig:
     home: Home | None = None
     boot: BootTimeline = field(default_factory=BootTimeline)
     param_overrides: dict[str, float] = field(default_factory=dict)
+    extra_faults: ExtraFaultWindows = field(default_factory=ExtraFaultWindows)
 
 
 class VehicleSim:
@@ -127,14 +138,14 @@ class VehicleSim:
 
     def _apply_gps_params(self) -> None:
         p = self.params
+        x = self.cfg.extra_faults
         self.gps_faults = GpsFaults(
             enabled=p["SIM_GPS1_ENABLE"] != 0,
-            drop_start_s=p["SIM_GPS_DROP_T"], drop_dur_s=p["SIM_GPS_DROP_D"], drop_silent=p["SIM_GPS_DROP_TYP"] == 1,
-            glitch_start_s=p["SIM_GPS_GLT_T"], glitch_dur_s=p["SIM_GPS_GLT_D"],
-            glitch_north_m=p["SIM_GPS_GLT_N"], glitch_east_m=p["SIM_GPS_GLT_E"],
+            drops=((p["SIM_GPS_DROP_T"], p["SIM_GPS_DROP_D"], p["SIM_GPS_DROP_TYP"] == 1), *x.gps_drops),
+            glitches=((p["SIM_GPS_GLT_T"], p["SIM_GPS_GLT_D"], p["SIM_GPS_GLT_N"], p["SIM_GPS_GLT_E"]), *x.gps_glitches),
+            bads=((p["SIM_GPS_BAD_T"], p["SIM_GPS_BAD_D"], int(p["SIM_GPS_BAD_KIND"])), *x.gps_bads),
             glitch_lat_deg=p["SIM_GPS1_GLTCH_X"], glitch_lon_deg=p["SIM_GPS1_GLTCH_Y"],
-            bad_start_s=p["SIM_GPS_BAD_T"], bad_dur_s=p["SIM_GPS_BAD_D"], bad_kind=int(p["SIM_GPS_BAD_KIND"]),
-            bad_pct=p["SIM_GPS_BAD_PCT"],
+            bad_kind=int(p["SIM_GPS_BAD_KIND"]), bad_pct=p["SIM_GPS_BAD_PCT"],
         )
 
     # ------------------------------------------------------------------ views

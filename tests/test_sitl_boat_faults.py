@@ -240,5 +240,19 @@ def test_cli_verb_and_bad_flags() -> None:
     bad = subprocess.run([sys.executable, "-m", "sitl", "--param", "NOPE=1", "--duration", "1"], capture_output=True,
                          text=True, timeout=30, cwd=ROOT)
     assert bad.returncode == 2 and "NOPE" in bad.stderr
+    import argparse
+
+    from sitl.cli import add_arguments, build_server
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    srv = build_server(parser.parse_args(["--link", "udpout:127.0.0.1:9", "--gps-bad", "30,2,1", "--gps-bad", "40,2,2",
+                                          "--gps-bad", "50,2,3", "--outage", "5,1", "--outage", "9,1"]))
+    try:
+        assert srv.sim.gps_faults.bads == ((30.0, 2.0, 1), (40.0, 2.0, 2), (50.0, 2.0, 3))
+        assert srv.p["SIM_GPS_BAD_T"] == 30 and srv.faults.cfg.outages == ((5.0, 1.0), (9.0, 1.0))
+    finally:
+        for ep in srv.endpoints:
+            ep.close()
     bad = subprocess.run([*cmd, "sitl", "--scenario", "no-such"], capture_output=True, text=True, timeout=30, cwd=ROOT)
     assert bad.returncode == 2 and "unknown scenario" in bad.stderr

@@ -270,15 +270,19 @@ def test_gps_noise_sigma_and_bad_fixes() -> None:
     assert abs(np.corrcoef(n, e)[0, 1]) < 0.05 and all(x.fix_type == 6 for x in fixes)
     kinds = {}
     for kind in (1, 2, 3, 4):
-        g = GpsFaults(bad_start_s=0.0, bad_dur_s=10.0, bad_kind=kind)
+        g = GpsFaults(bads=((0.0, 10.0, kind),))
         kinds[kind] = sample_fix(rng, 5_000_000, 0.0, 0.0, 0.0, 0.0, 0.0, f, 1.5, 0.0, g, 4_000_000)
     assert kinds[1].lat_e7 == 2**31 - 1 and kinds[2].fix_type == 2 and kinds[3].time_us == 3_000_000
     assert kinds[4].fix_type == 0 and not any(k.usable for k in kinds.values())
-    drop = sample_fix(rng, 1_000_000, 0, 0, 0, 0, 0, f, 1.5, 0, GpsFaults(drop_start_s=0.5, drop_dur_s=1.0), 0)
+    drop = sample_fix(rng, 1_000_000, 0, 0, 0, 0, 0, f, 1.5, 0, GpsFaults(drops=((0.5, 1.0, False),)), 0)
     assert drop.fix_type == 1 and drop.lat_e7 == 0 and drop.send
     glitch = sample_fix(np.random.default_rng(2), 1_000_000, 0, 0, 0, 0, 0, f, 0.0, 0,
-                        GpsFaults(glitch_start_s=0.0, glitch_dur_s=5.0, glitch_north_m=30.0), 0)
+                        GpsFaults(glitches=((0.0, 5.0, 30.0, 0.0),)), 0)
     assert glitch.north_m == 30.0 and glitch.usable
+    several = GpsFaults(bads=((0.0, 0.0, 1), (30.0, 2.0, 1), (40.0, 2.0, 2)), drops=((0.0, 0.0, False), (50.0, 1.0, True)))
+    kinds_at = {t: sample_fix(rng, int(t * 1e6), 0, 0, 0, 0, 0, f, 1.5, 0, several, 0) for t in (29.0, 31.0, 41.0, 50.5)}
+    assert kinds_at[29.0].usable and kinds_at[31.0].lat_e7 == 2**31 - 1 and kinds_at[41.0].fix_type == 2
+    assert kinds_at[50.5].fix_type == 1 and not kinds_at[50.5].send
 
 
 @pytest.mark.parametrize("ned", [(0.0, 0.0, 0.0), (1500.0, -2000.0, 3.0), (-12.5, 7.25, -1.0)])
@@ -327,7 +331,7 @@ def test_stream_table_semantics() -> None:
 def test_link_faults() -> None:
     clean = LinkFaults(1)
     assert clean.outgoing(b"abc", 5) == [(5, b"abc")] and clean.incoming(5) == 5
-    f = LinkFaults(1, LinkFaultConfig(loss_out_pct=30.0, dup_pct=10.0, corrupt_pct=20.0, latency_ms=50, outage_start_s=10, outage_dur_s=2))
+    f = LinkFaults(1, LinkFaultConfig(loss_out_pct=30.0, dup_pct=10.0, corrupt_pct=20.0, latency_ms=50, outages=((10.0, 2.0),)))
     outs = [f.outgoing(b"\xfd" + bytes(20), 1_000_000) for _ in range(5000)]
     lost = sum(1 for o in outs if not o)
     assert 1350 < lost < 1650
