@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tvpomdp_hil.belief import GridBelief
 from tvpomdp_hil.missions import corridor_mission, track_mission
@@ -243,7 +245,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
         model = tm if depth == 0 else pl.tm_deep
         th, wq = quad[min(depth, 1)]
         total = 0.0
-        for st, weight, rew in (
+        for kern, weight, rew in (
             (model.nominal[a], T, crossing(i, j, off)),
             (
                 model.deviation[a],
@@ -252,7 +254,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
             ),
         ):
             future = 0.0
-            for di, dj, w in zip(st.di, st.dj, st.w, strict=True):
+            for di, dj, w in zip(kern.di, kern.dj, kern.w, strict=True):
                 ti, tj = i + di, j + dj
                 future += w * (lay.step_reward[ti * pw + tj] + gamma * V(ti, tj, depth + 1))
             total += weight * (rew + future)
@@ -281,3 +283,29 @@ def test_path_geometry_matches_the_mission() -> None:
     assert one.cross_track_m[0] == pytest.approx(0.0, abs=1e-9)
     s = geo.station_m(8) + 0.3 * np.linalg.norm(m.waypoints[9] - m.waypoints[8])
     assert one.remaining_m[0] == pytest.approx(geo.total_m - s)
+
+
+_USV = load_profile("usv")
+_TRACK = track_mission(60, 10.0, 20.0, 400.0)
+_PLANNER = MPSEPlanner(extrapolate=False)
+_PLANNER.reset(_TRACK, _USV)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    k=st.integers(0, 59),
+    du=st.floats(-8.0, 8.0),
+    dv=st.floats(-15.0, 15.0),
+    T=st.floats(0.0, 1.0),
+    sigma=st.floats(0.2, 3.0),
+)
+def test_decisions_are_valid_and_repeatable(k: int, du: float, dv: float, T: float, sigma: float) -> None:
+    prev = _TRACK.start if k == 0 else _TRACK.waypoints[k - 1]
+    at = np.asarray(prev) + np.array([du, dv])
+    b = _belief(_USV, at, sigma, _TRACK.leg_bearing(k))
+    d1 = _PLANNER.decide(b, 0.0, T, MissionProgress(next_index=k), RNG)
+    d2 = _PLANNER.decide(b.copy(), 0.0, T, MissionProgress(next_index=k), RNG)
+    assert 0 <= d1.action_index < len(_USV.actions)
+    assert np.all(np.isfinite(d1.q_values)) and d1.value == d1.q_values.max()
+    assert d1.action_index == d2.action_index and np.array_equal(d1.q_values, d2.q_values)
+    assert -math.pi <= d1.course_rad < math.pi

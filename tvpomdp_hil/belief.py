@@ -165,7 +165,10 @@ class GridBelief:
         return cls.from_fix(tm, fix_enu, sigma, profile.planner.extent_m, bearing_rad)
 
     def copy(self) -> GridBelief:
-        return GridBelief(self.model, self.grid, self.probs.copy())
+        """An independent, bit-identical copy."""
+        out = GridBelief.__new__(GridBelief)
+        out.model, out.grid, out.probs = self.model, self.grid, self.probs.copy()
+        return out
 
     # ---------------------------------------------------------------- filter
 
