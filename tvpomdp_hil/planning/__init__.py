@@ -55,7 +55,10 @@ every backup as the scalar mixing weight only: ``Q_k = T_k (R^N + N W) + (1−T_
 *Belief space.* QMDP over the time-varying model: ``V_k`` (k ≥ 1) are state values by backward
 induction over the horizon; the root takes ``argmax_a Σ_s b(s) Q_0(s, a)`` over the belief's
 support (cells holding ``support_mass`` of it, at most ``max_support``). QMDP assumes the state
-is known after one step — reasonable here, where a step's fixes pin the position to a cell.
+is known after one step — reasonable here, where a step's fixes pin the position to a cell. Its
+known bias shows next to a small target with a wide belief: it may value a stopped step (after
+which it assumes the position known) above a move that hits the target with the belief's
+probability; a stopped step does sharpen the belief, so the next decision moves.
 
 *Cost.* The root uses every action (152 for the USV) and a 5-bin deviation quadrature (plus the two
 clip masses) for its kernels and rewards; the backups below it use every course at
