@@ -14,6 +14,7 @@ from tvpomdp_hil.scenarios import Home, load_scenario
 from .links import parse_link
 from .params import make_param_store
 from .server import ServerOptions, SitlServer
+from .signing import load_key
 from .vehicle import ExtraFaultWindows, SimConfig
 
 DEFAULT_LINK = "tcpin:127.0.0.1:5760"
@@ -39,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--lockstep-frame-ms", type=int, default=100, metavar="MS", help="lockstep frame length, multiple of 20 ms")
     t.add_argument("--duration", type=float, default=None, metavar="SIM_S", help="stop at this simulated time")
     t.add_argument("--max-wall-s", type=float, default=None, metavar="S", help="stop after this much wall-clock time")
+    t.add_argument("--signing-key", default=None, metavar="FILE|PASSPHRASE",
+                   help="MAVLink 2 signing from boot: key file (32 bytes or 64 hex) or passphrase (sha256)")
     t.add_argument("--epoch", type=float, default=None, metavar="UNIX_S", help="UNIX time of boot for SYSTEM_TIME (default: now)")
     f = p.add_argument_group("fault injection (same as the SIM_* parameters; windows in simulated s since boot)")
     f.add_argument("--loss-out", type=float, default=None, metavar="PCT", help="outgoing frame loss (SIM_MAV_LOSS_OUT)")
@@ -163,6 +166,7 @@ def build_server(args: argparse.Namespace) -> SitlServer:
         links=links, speedup=overrides["SIM_SPEEDUP"], lockstep=args.lockstep, lockstep_frame_us=args.lockstep_frame_ms * 1000,
         duration_s=args.duration, max_wall_s=args.max_wall_s,
         epoch_us=None if args.epoch is None else int(args.epoch * 1e6),
+        signing_key=None if args.signing_key is None else load_key(args.signing_key),
     )
     return SitlServer(cfg, opts)
 

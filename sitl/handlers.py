@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from .autopilot import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Mode
+from .autopilot import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Mode, Severity
 from .links import Channel
 from .mavlink import mavlink
 from .missionproto import GLOBAL_FRAMES_INT, NAV_WAYPOINT, Item
@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from .missionproto import MissionProtocol
     from .params import ParamStore
     from .server import Counters, ServerOptions
+    from .signing import Signing
     from .telemetry import Telemetry
     from .vehicle import VehicleSim
 
@@ -57,6 +58,8 @@ class MessageHandlers:
     param_value: Callable[..., mavlink.MAVLink_message]
     _drain_params: Callable[[], None]
     _build: Callable[[int], list[mavlink.MAVLink_message]]
+    signing: Signing
+    apply_signing: Callable[[], None]
 
     def _handle(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
         sysid = m.get_srcSystem()
@@ -97,6 +100,7 @@ class MessageHandlers:
                 "REQUEST_DATA_STREAM": self._on_request_data_stream,
                 "TIMESYNC": self._on_timesync,
                 "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+                "SETUP_SIGNING": self._on_setup_signing,
             }
         return d
 
@@ -338,6 +342,13 @@ class MessageHandlers:
             for _ in range(max(1, self.opts.lockstep_frame_us // TICK_US)):
                 self.advance()
         self.send(ch, mavlink.MAVLink_timesync_message(self.sim.now_us * 1000, m.ts1), bypass_faults=self.opts.lockstep)
+
+    def _on_setup_signing(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
+        if self.sim.autopilot.armed:
+            self.sim.autopilot.say(Severity.WARNING, "Won't setup signing when armed")
+            return
+        self.signing.setup(bytes(m.secret_key), int(m.initial_timestamp))
+        self.apply_signing()
 
     def _on_ftp(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
         pl = bytes(m.payload)

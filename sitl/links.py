@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import selectors
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from tvpomdp_hil.errors import LinkError
@@ -71,7 +71,9 @@ class Channel:
     bad_bytes: int = 0
     tx_frames: int = 0
     tx_dropped: int = 0
-    signing_seen: int = 0
+    unsigned_rejected: int = 0  # frames dropped by the signing check
+    link_id: int = 0
+    channel0: bool = False
     last_peer: tuple[str, int] | None = None
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
@@ -91,7 +93,10 @@ class Channel:
             return out
         for m in msgs:
             if m.get_type() == "BAD_DATA":
-                self.bad_bytes += len(m.get_msgbuf() or b"")
+                if getattr(m, "reason", "") == "Invalid signature":
+                    self.unsigned_rejected += 1
+                else:
+                    self.bad_bytes += len(m.get_msgbuf() or b"")
                 continue
             self.rx_msgs += 1
             out.append(m)
@@ -104,15 +109,19 @@ class Endpoint:
     spec: LinkSpec
     bound: tuple[str, int]
 
-    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> None:
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
+                 on_channel: Callable[[Channel], None] | None = None) -> None:
         self.spec = spec
         self.sel = sel
         self.gps_interval_us = gps_interval_us
+        self.on_channel = on_channel
         self.channels: list[Channel] = []
 
     def new_channel(self, name: str, sock: socket.socket | None = None) -> Channel:
         ch = Channel(name, self, StreamTable.rover_defaults(self.gps_interval_us), sock=sock)
         self.channels.append(ch)
+        if self.on_channel is not None:
+            self.on_channel(ch)
         return ch
 
     @property
@@ -138,8 +147,9 @@ class Endpoint:
 
 
 class TcpInEndpoint(Endpoint):
-    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> None:
-        super().__init__(spec, sel, gps_interval_us)
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
+                 on_channel: Callable[[Channel], None] | None = None) -> None:
+        super().__init__(spec, sel, gps_interval_us, on_channel)
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -244,8 +254,9 @@ class TcpInEndpoint(Endpoint):
 class UdpEndpoint(Endpoint):
     """``udpin`` (bind, answer peers) or ``udpout`` (send to a fixed peer)."""
 
-    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> None:
-        super().__init__(spec, sel, gps_interval_us)
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
+                 on_channel: Callable[[Channel], None] | None = None) -> None:
+        super().__init__(spec, sel, gps_interval_us, on_channel)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setblocking(False)
         self.peers: list[tuple[str, int]] = []
@@ -314,7 +325,8 @@ class UdpEndpoint(Endpoint):
         self.sock.close()
 
 
-def open_endpoint(spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int) -> Endpoint:
+def open_endpoint(spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
+                  on_channel: Callable[[Channel], None] | None = None) -> Endpoint:
     if spec.kind == "tcpin":
-        return TcpInEndpoint(spec, sel, gps_interval_us)
-    return UdpEndpoint(spec, sel, gps_interval_us)
+        return TcpInEndpoint(spec, sel, gps_interval_us, on_channel)
+    return UdpEndpoint(spec, sel, gps_interval_us, on_channel)

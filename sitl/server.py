@@ -22,6 +22,7 @@ from .handlers import MessageHandlers
 from .links import Channel, Endpoint, LinkSpec, open_endpoint
 from .mavlink import mavlink
 from .missionproto import MissionProtocol
+from .signing import Signing
 from .streams import STREAMABLE, msg_id
 from .telemetry import Telemetry
 from .vehicle import TICK_US, SimConfig, VehicleSim
@@ -43,6 +44,7 @@ class ServerOptions:
     duration_s: float | None = None  # stop at this simulated time
     max_wall_s: float | None = None
     epoch_us: int | None = None
+    signing_key: bytes | None = None
     out: TextIO = field(default=sys.stdout)
 
 
@@ -68,7 +70,11 @@ class SitlServer(MessageHandlers):
         self.faults = LinkFaults(cfg.seed, LinkFaultConfig.from_params(self.p, cfg.extra_faults.outages))
         self.p.subscribe(self._on_param)
         gps_iv = int(round(1e6 / max(1.0, self.p["SIM_GPS1_HZ"])))
-        self.endpoints: list[Endpoint] = [open_endpoint(s, self.sel, gps_iv) for s in opts.links]
+        self.signing = Signing(opts.signing_key)
+        self._n_channels = 0
+        self.endpoints: list[Endpoint] = []
+        for spec in opts.links:
+            self.endpoints.append(open_endpoint(spec, self.sel, gps_iv, self._on_new_channel))
         self.mission = MissionProtocol(self.send, self._home_item, self._mission_changed, self._guided_goto)
         self.counters = Counters()
         self._out_q: list[tuple[int, int, Channel, bytes]] = []  # delayed outgoing (due µs)
@@ -84,6 +90,17 @@ class SitlServer(MessageHandlers):
         self._speedup = opts.speedup
         self._wall0 = time.monotonic()
         self._sim0_us = 0
+
+    def _on_new_channel(self, ch: Channel) -> None:
+        ch.link_id = self._n_channels
+        # the first --link is ArduPilot's SERIAL0 (USB): unsigned input is always accepted there
+        ch.channel0 = not self.endpoints or ch.endpoint is self.endpoints[0]
+        self._n_channels += 1
+        self.signing.apply(ch, ch.link_id, ch.channel0)
+
+    def apply_signing(self) -> None:
+        for ch in self.channels:
+            self.signing.apply(ch, ch.link_id, ch.channel0)
 
     # ================================================================== output
     @property
