@@ -111,9 +111,9 @@ def test_course_std_matches_analytic_and_empirical_spread(speed: float, seconds:
     rng = np.random.default_rng(11)
     cfg = EvidenceConfig(max_speed_mps=max(speed, 0.5), settle_margin_s=0.0)
     residuals, sigmas = [], []
-    reps = 300 if speed > 1.0 else 150
+    reps = 300
     for _ in range(reps):
-        ev = CourseEvidence(cfg)
+        ev = CourseEvidence(cfg, track_filter=False)
         ev.start_step(0.0, 0.4, speed)
         _drive(ev, rng, 0.0, seconds, speed, 0.4)
         se = ev.finish_step(seconds)
@@ -124,7 +124,7 @@ def test_course_std_matches_analytic_and_empirical_spread(speed: float, seconds:
     # σ_v² = σ²/Σ(t−t̄)² with Σ(t−t̄)² = dt² n (n²−1)/12 for n fixes dt apart; σ_χ = σ_v/|v|
     analytic = 1.5 / math.sqrt(0.01 * n * (n * n - 1) / 12.0) / speed
     assert np.median(sigmas) == pytest.approx(analytic, rel=0.05)
-    assert np.std(residuals) == pytest.approx(np.mean(sigmas), rel=0.15)  # ~2.5 standard errors at 150
+    assert np.std(residuals) == pytest.approx(np.mean(sigmas), rel=0.12)  # ~3 standard errors at 300
     assert abs(np.mean(residuals)) < 4 * np.mean(sigmas) / math.sqrt(reps)
 
 
@@ -297,3 +297,39 @@ def test_track_filter_is_consistent_on_its_own_motion_model() -> None:
                 err = np.array([est.east_m - x[0], est.north_m - x[2], est.v_east_mps - x[1], est.v_north_mps - x[3]])
                 nees.append(float(err @ np.linalg.solve(est.covariance, err)))
     assert np.mean(nees) == pytest.approx(4.0, rel=0.15)
+
+
+def test_anchor_ties_consecutive_steps() -> None:
+    rng = np.random.default_rng(13)
+    free, anchored, sig_free, sig_anch = [], [], [], []
+    for _ in range(120):
+        ev = CourseEvidence(EvidenceConfig(max_speed_mps=0.5, heading_gain_per_s=2.0, yaw_rate_max_rad_s=2.8),
+                            track_filter=False)
+        pos, res, sig = (0.0, 0.0), [], []
+        for k in range(3):
+            ev.start_step(30.0 * k, 0.0, 0.22)
+            pos = _drive(ev, rng, 30.0 * k, 30.0, 0.22, 0.0, start=pos)
+            se = ev.finish_step(30.0 * (k + 1))
+            res.append(se.residual_rad)
+            sig.append(se.sigma_rad)
+        free.append(res[0])
+        anchored.append(res[1:])
+        sig_free.append(sig[0])
+        sig_anch.append(sig[2])
+    anchored_arr = np.array(anchored)
+    assert np.median(sig_anch) < 0.85 * np.median(sig_free)
+    assert np.std(anchored_arr[:, 1]) == pytest.approx(np.median(sig_anch), rel=0.2)
+    assert np.corrcoef(anchored_arr[:, 0], anchored_arr[:, 1])[0, 1] < -0.2
+    # no anchor across a sharp turn, and none when switched off
+    ev = CourseEvidence()
+    ev.start_step(0.0, 0.0, 2.0)
+    end = _drive(ev, rng, 0.0, 10.0, 2.0, 0.0)
+    ev.finish_step(10.0)
+    ev.start_step(10.0, 40 * DEG, 2.0)
+    assert ev._anchor is None
+    ev = CourseEvidence(EvidenceConfig(anchor=False))
+    ev.start_step(0.0, 0.0, 2.0)
+    _drive(ev, rng, 0.0, 10.0, 2.0, 0.0, start=end)
+    ev.finish_step(10.0)
+    ev.start_step(10.0, 0.0, 2.0)
+    assert ev._anchor is None

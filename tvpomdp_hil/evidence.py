@@ -32,7 +32,16 @@ The evidence of a step
        (normalised residual spread 1.00 ± 0.01). With course offsets of up to ±90° and the transient
        kept in, the normalised residuals of the USV spread 5 times wider than they should.
        Speed changes (thrust lag) move the fixes along the line only and do not bias the
-       direction. With fixes of white noise ``σ`` at times ``t_k``, ``var(v_e) = var(v_n) = σ_v² = σ² / Σ(t_k − t̄)²``; the cross-track part of that error
+       direction. *Anchor:* the track is continuous, so the line of a step starts where the line of
+       the previous step ended; that end point (its variance from the previous fit, inflated by
+       ``(v·t_settle·sin Δ)²`` for the curve of the turn) enters the fit as a prior on the line's
+       start, unless the course turned by more than 30°. This cuts ``σ_χ`` by a quarter (rover
+       2.66° → 2.03°, information per step 0.18 → 0.27; USV 1.39° → 1.08°) and, on the bench,
+       the rover's MAE by 0.01–0.03 for every estimator (USV unchanged). The price: consecutive
+       course errors share the boundary point, so they are anticorrelated (lag-1 correlation −0.5
+       for the rover, −0.3 for the USV); each step's likelihood stays calibrated, and the product
+       over steps is a composite likelihood (the anchor ignores what the previous outcome says
+       about the previous line). ``anchor=False`` gives independent steps. With fixes of white noise ``σ`` at times ``t_k``, ``var(v_e) = var(v_n) = σ_v² = σ² / Σ(t_k − t̄)²``; the cross-track part of that error
        turns the course, so ``σ_χ = sqrt((σ_v/|v|)² + σ_c²)`` (``σ_c`` an optional course-keeping
        noise of the autopilot, 0 in the pure model). For ``n`` fixes evenly over ``L`` seconds,
        ``σ_χ ≈ σ √(12/n) / (|v| L)``: 1.3° for the USV at 2.5 m/s over 10 s, 2.6° for the rover at
@@ -193,7 +202,9 @@ class EvidenceConfig:
     course-keeping noise of the autopilot added to ``σ_χ`` in quadrature (0 for the pure model);
     ``min_fixes``, ``min_speed_mps``, ``min_speed_snr``: below these a step carries no evidence;
     ``jump_sigmas``: noise allowance of the jump gate; ``reacquire_after``: consecutive jump rejections
-    after which the filter restarts at the new position; ``outlier_sigmas``: residual gate.
+    after which the filter restarts at the new position; ``outlier_sigmas``: residual gate;
+    ``anchor``: tie each step's line to where the previous step's line ended (the track is
+    continuous), unless the commanded course turned by more than ``anchor_max_turn_rad``.
     """
 
     gps_sigma_m: float = 1.5
@@ -213,6 +224,8 @@ class EvidenceConfig:
     min_speed_snr: float = 5.0
     jump_sigmas: float = 6.0
     outlier_sigmas: float = 6.0
+    anchor: bool = True
+    anchor_max_turn_rad: float = math.radians(30.0)
     reacquire_after: int = 20
 
     @classmethod
@@ -309,6 +322,27 @@ class _LineFit:
         self.see += e * e
         self.snn += n * n
 
+    def solve_anchored(
+        self, anchor_e: float, anchor_n: float, anchor_var_m2: float, sigma_m: float
+    ) -> tuple[float, float, float, float, float, float, float]:
+        """Fit with a prior ``N(anchor, anchor_var I)`` on the position at ``t_ref``.
+
+        Returns ``(v_east, v_north, var_v, a_east, a_north, var_a, cov_av)`` (per axis, m, m/s).
+        """
+        lam = sigma_m * sigma_m / anchor_var_m2
+        m00, m01, m11 = self.n + lam, self.st, self.stt
+        det = m00 * m11 - m01 * m01
+        if not det > 0.0:
+            nan = math.nan
+            return nan, nan, nan, nan, nan, nan, nan
+        rhs_e, rhs_n = self.se + lam * anchor_e, self.sn + lam * anchor_n
+        ve = (m00 * self.ste - m01 * rhs_e) / det
+        vn = (m00 * self.stn - m01 * rhs_n) / det
+        ae = (m11 * rhs_e - m01 * self.ste) / det
+        an = (m11 * rhs_n - m01 * self.stn) / det
+        s2 = sigma_m * sigma_m
+        return ve, vn, s2 * m00 / det, ae, an, s2 * m11 / det, -s2 * m01 / det
+
     def solve(self) -> tuple[float, float, float, float]:
         """``(v_east, v_north, Σ(t−t̄)², rms residual)``; NaNs if degenerate."""
         if self.n < 2:
@@ -355,6 +389,8 @@ class CourseEvidence:
         self._cmd_speed = math.nan
         self._prev_cmd_course: float | None = None
         self._fit: _LineFit | None = None
+        self._anchor: tuple[float, float, float] | None = None  # east, north, var at the open step's start
+        self._end: tuple[float, float, float, float] | None = None  # t, east, north, var of the last fit's end
         self.fixes_accepted = 0
         self.fixes_rejected = 0
 
@@ -414,6 +450,7 @@ class CourseEvidence:
                 return self._reject(f"jump of {dist:.1f} m in {dt:.2f} s exceeds {limit:.1f} m")
             if dist > limit:  # the old position was the outlier, or the vehicle was relocated: restart
                 self._kf = None
+                self._anchor = self._end = None
                 if self._fit is not None:
                     self._fit = _LineFit(self._step_t0)
         self._rejected_in_row = 0
@@ -455,6 +492,21 @@ class CourseEvidence:
             c.settle_margin_s
         )
 
+    def _step_anchor(
+        self, t_s: float, course: float, speed: float, settle_s: float
+    ) -> tuple[float, float, float] | None:
+        """Where the previous step's line put the vehicle at ``t_s``, inflated for the turn transient."""
+        c = self.config
+        if not c.anchor or self._end is None or self._prev_cmd_course is None:
+            return None
+        t_end, e, n, var = self._end
+        turn = abs(wrap_angle(course - self._prev_cmd_course))
+        if abs(t_s - t_end) > 1e-6 or turn > c.anchor_max_turn_rad:
+            return None
+        # the curved path of the transient leaves the new line by about v·t_settle·sin(turn)
+        bend = max(speed, self._cmd_speed if math.isfinite(self._cmd_speed) else 0.0) * settle_s * math.sin(turn)
+        return e, n, var + bend * bend
+
     def start_step(self, t_s: float, commanded_course_rad: float, commanded_speed_mps: float) -> None:
         """Open a decision step at ``t_s`` with the course (rad, ENU) and speed (m/s) held during it."""
         if not (math.isfinite(t_s) and math.isfinite(commanded_course_rad) and math.isfinite(commanded_speed_mps)):
@@ -462,7 +514,9 @@ class CourseEvidence:
                 f"start_step needs finite values, got t_s={t_s}, course={commanded_course_rad}, "
                 f"speed={commanded_speed_mps}"
             )
-        self._fit_from = t_s + self.settle_time_s(commanded_course_rad)
+        settle = self.settle_time_s(commanded_course_rad)
+        self._anchor = self._step_anchor(t_s, commanded_course_rad, commanded_speed_mps, settle)
+        self._fit_from = t_s + settle
         self._step_open = True
         self._step_t0 = t_s
         self._cmd_course = commanded_course_rad
@@ -493,9 +547,21 @@ class CourseEvidence:
         ve, vn, sxx, rms = fit.solve()
         span = fit.t_last - fit.t_first
         if not (math.isfinite(ve) and math.isfinite(vn) and sxx > 0.0):
+            self._end = None
             return unusable("degenerate fit (no time spread or non-finite)", fit_span_s=span)
-        speed = math.hypot(ve, vn)
         sigma_v = c.gps_sigma_m / math.sqrt(sxx)
+        anchor, self._anchor = self._anchor, None
+        self._end = None
+        if c.anchor:
+            ae, an, avar = anchor if anchor is not None else (0.0, 0.0, math.inf)
+            if math.isinf(avar):
+                avar = 1e12
+            ve, vn, var_v, pe, pn, var_a, cov = fit.solve_anchored(ae, an, avar, c.gps_sigma_m)
+            if math.isfinite(ve) and math.isfinite(vn):
+                sigma_v = math.sqrt(var_v)
+                x = t_s - fit.t_ref
+                self._end = (t_s, pe + ve * x, pn + vn * x, var_a + 2.0 * x * cov + x * x * var_v)
+        speed = math.hypot(ve, vn)
         if speed < max(c.min_speed_mps, c.min_speed_snr * sigma_v):
             return unusable(
                 f"fitted speed {speed:.3f} m/s too low for the GPS noise (velocity std {sigma_v:.3f} m/s)",

@@ -24,20 +24,35 @@ transients left out; ``η`` is the Fisher information
 about ``T`` one step carries, as a fraction of a step whose outcome is seen directly,
 :func:`step_information`):
 
-=================  ======  =====================  ======  ==================================
-vehicle, speed     step    σ_χ reported/measured  η       note
-=================  ======  =====================  ======  ==================================
-USV 2.50 m/s       10 s    1.40° / 1.45°          0.60    σ_d = 10°, clip 10°
-USV 1.64 m/s       10 s    2.05° / 2.15°          0.47
-USV 0.94 m/s       10 s    3.51° / 3.70°          0.27    slowest non-zero thrust (5 N)
-rover 0.22 m/s     30 s    2.67° / 2.67°          0.19    σ_d = 5°: half the slips are < 3.4°
-rover 0.22 m/s     60 s    0.93° / 0.98°          0.51    needs a 60 s disturbance period
-=================  ======  =====================  ======  ==================================
+=================  ======  ==============  =========  =====  =====================================
+vehicle, speed     step    σ_χ rep./meas.  σ_χ free   η      note
+=================  ======  ==============  =========  =====  =====================================
+USV 2.50 m/s       10 s    1.07° / 1.14°   1.40°      0.65   σ_d = 10°, clip 10° (free: η 0.60)
+USV 1.64 m/s       10 s    1.50° / 1.58°   2.05°      0.55
+USV 0.94 m/s       10 s    2.53° / 2.61°   3.51°      0.38   slowest non-zero thrust (5 N)
+rover 0.22 m/s     30 s    2.03° / 2.04°   2.67°      0.26   σ_d = 5°: half the slips < 3.4° (free 0.19)
+rover 0.22 m/s     60 s    0.72° / 0.74°   0.93°      0.60   needs a 60 s disturbance period
+=================  ======  ==============  =========  =====  =====================================
 
-So the USV's 10 s step carries useful evidence at every non-zero thrust, while at the rover's 30 s
-step each step is worth a fifth of an observed outcome; a 60 s step would give 2.7× the information
-per step (1.3× per second) at the price of twice the drift of ``T`` between steps. Re-measured by
-``tests/test_rollout.py::test_physics_report`` (``pytest -m slow -s``).
+("rep./meas.": the anchored fit's reported σ_χ and the measured spread of its residuals; "free":
+the fit without the anchor.) The USV's 10 s step carries useful evidence at every non-zero
+thrust, while at the rover's 30 s step each step is worth a quarter of an observed outcome. A longer
+step carries more per step but gives fewer outcomes to estimate from, and the MAE is set by both.
+Best estimator's MAE on the bench (20 seeds; 95 % half-widths 0.01–0.04):
+
+=========  =======  =======  =======  =======  =======
+schedule   15 s     20 s     30 s     45 s     60 s
+=========  =======  =======  =======  =======  =======
+rover-s1   0.258    0.150    0.108    0.095    0.119
+rover-s2   0.143    0.127    0.127    0.138    0.154
+rover-s3   0.370    0.368    0.360    0.360    0.347
+=========  =======  =======  =======  =======  =======
+
+and USV-s2: 0.128 / 0.145 / 0.173 at 5 / 10 / 20 s. Below 20 s the rover's evidence vanishes
+(η ≤ 0.1); above, the differences are within the intervals. So the shipped steps (USV 10 s, rover
+30 s) stand; the USV's 5 s would leave little after a turn transient of the real autopilot (1–3 s).
+The first table is re-measured by ``tests/test_rollout.py::test_physics_report`` (``pytest -m slow
+-s``), the second by ``tvpomdp-hil estimate --schedule NAME --seeds 20 --step-s L``.
 """
 
 from __future__ import annotations
