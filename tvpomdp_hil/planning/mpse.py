@@ -499,8 +499,13 @@ class MPSEPlanner:
         A = len(self.profile.actions)
         rw = self.profile.reward
         disp, row, weight = self._root_outcomes
+        # only waypoints one step can cross (either way) from the support's rows
+        u_rows = grid.u_centres[urows]
+        near = (lay.wps_uv[:, 0] > u_rows[0] - self._step_len - grid.cell_m) & (
+            lay.wps_uv[:, 0] <= u_rows[-1] + self._step_len + grid.cell_m
+        )
         r_all = waypoint_crossing_rewards(
-            urows, grid, disp, row, weight, 2 * A, lay.wps_uv, lay.wp_values, rw.radius_m
+            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], rw.radius_m
         )[:, rinv, cols]  # (2A, K)
         rn, rd = r_all[:A], r_all[A:]
         p = self._interior[cells]  # (K,) flat padded index
