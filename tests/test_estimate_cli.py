@@ -59,6 +59,10 @@ def test_same_seeds_same_numbers(capsys: pytest.CaptureFixture[str]) -> None:
     assert c["overrides"] == {"mpse": {"window": 5}}
     assert 0.0 <= c["estimators"]["bocpd"]["mae_oracle_mean"] <= 1.0
     assert c["estimators"]["bocpd"]["mae_mean"] == a["estimators"]["bocpd"]["mae_mean"]
+    assert a["anchor"] is True
+    main([*args, "--no-anchor"])
+    d = json.loads(capsys.readouterr().out)
+    assert d["anchor"] is False and d["estimators"]["bocpd"]["mae_mean"] != a["estimators"]["bocpd"]["mae_mean"]
 
 
 def test_schedule_only_file_needs_a_vehicle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..config import load_toml
 from ..errors import ConfigError, TvpomdpError
+from ..evidence import EvidenceConfig
 from ..missions import Mission, corridor_mission, track_mission
 from ..profiles import VehicleProfile, load_profile
 from ..rollout import Rollout, default_steps, rollout, step_information
@@ -58,6 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--oracle", action="store_true",
         help="also run every estimator on the true outcomes (one-hot evidence): what the GPS evidence costs",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-anchor", action="store_true",
+        help="fit each step's course independently (no continuity anchor at the previous step's end)",
     )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
@@ -179,10 +184,14 @@ def bench(
     time_base: str = "seconds",
     overrides: dict[str, dict[str, Any]] | None = None,
     oracle: bool = False,
+    anchor: bool = True,
 ) -> dict[str, Any]:
     """Run the bench and return the JSON-ready result (see module doc)."""
     make_estimator, _ = _estimator_factory()
     n_steps = steps or default_steps(setup.schedule, setup.step_s)
+    evidence_config = EvidenceConfig.from_profile(
+        setup.profile, gps_sigma_m=max(setup.gps_sigma_m, 1e-6), gps_rate_hz=setup.gps_rate_hz, anchor=anchor
+    )
     maes: dict[str, list[float]] = {n: [] for n in names}
     maes_oracle: dict[str, list[float]] = {n: [] for n in names}
     lks, lk_t, usable, sig, dev, true_t = [], [], [], [], [], []
@@ -191,6 +200,7 @@ def bench(
         ro = rollout(
             setup.profile, setup.schedule, setup.mission, rng, steps=n_steps, step_s=setup.step_s,
             speed_mps=speed_mps, gps_sigma_m=setup.gps_sigma_m, gps_rate_hz=setup.gps_rate_hz,
+            evidence_config=evidence_config,
         )  # fmt: skip
         times = {"seconds": ro.t, "steps": np.arange(ro.t.size, dtype=float),
                  "schedule": ro.t / setup.schedule.time_unit_s}[time_base]  # fmt: skip
@@ -238,6 +248,7 @@ def bench(
         "time_base": time_base,
         "overrides": overrides or {},
         "oracle": oracle,
+        "anchor": anchor,
         "speed_mps": float(setup.profile.speeds.max() if speed_mps is None else speed_mps),
         "gps": {"sigma_m": setup.gps_sigma_m, "rate_hz": setup.gps_rate_hz},
         "evidence": {
@@ -255,7 +266,8 @@ def _table(res: dict[str, Any]) -> str:
     ev = res["evidence"]
     lines = [
         f"schedule {res['schedule']}  vehicle {res['vehicle']}  seeds {res['seeds']}  steps {res['steps']} x "
-        f"{res['step_s']:g} s  speed {res['speed_mps']:.2f} m/s  prior {res['prior']:g}  t: {res['time_base']}",
+        f"{res['step_s']:g} s  speed {res['speed_mps']:.2f} m/s  prior {res['prior']:g}  t: {res['time_base']}"
+        + ("" if res["anchor"] else "  (no anchor)"),
         f"evidence: usable {ev['usable_fraction']:.3f}  sigma_chi {ev['sigma_chi_deg_median']:.2f} deg  "
         f"deviated {ev['deviated_fraction']:.3f} (expected {ev['expected_deviated_fraction']:.3f})  "
         f"information/step {ev['information_per_step']:.2f} of an observed outcome",
@@ -299,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
     res = bench(
         setup, names, args.seeds, first_seed=args.seed, steps=args.steps, speed_mps=args.speed,
         prior=args.prior, time_base=args.time_base, overrides=overrides, oracle=args.oracle,
+        anchor=not args.no_anchor,
     )  # fmt: skip
     if args.json:
         json.dump(_nan_to_none(res), sys.stdout, indent=2)
