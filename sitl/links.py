@@ -81,17 +81,21 @@ class Channel:
         self.codec.seq = (self.codec.seq + 1) & 0xFF
         return buf
 
-    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        """Decode what arrived; bad bytes are counted and skipped."""
-        out: list[mavlink.MAVLink_message] = []
-        try:
-            msgs = self.parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input even when robust
-            self.bad_bytes += len(data)
-            self.parser.buf = bytearray()
-            self.parser.buf_index = 0
-            return out
-        for m in msgs:
+    def parse(self, data: bytes) -> Iterator[mavlink.MAVLink_message]:
+        """Decode what arrived, one message at a time: the caller handles each before the next is
+        decoded, so a SETUP_SIGNING takes effect for the very next frame. Bad bytes are counted."""
+        chunk: bytes = data
+        while True:
+            try:
+                m = self.parser.parse_char(chunk)
+            except Exception:  # pymavlink raises on some malformed input even when robust
+                self.bad_bytes += len(chunk)
+                self.parser.buf = bytearray()
+                self.parser.buf_index = 0
+                return
+            chunk = b""
+            if m is None:
+                return
             if m.get_type() == "BAD_DATA":
                 if getattr(m, "reason", "") == "Invalid signature":
                     self.unsigned_rejected += 1
@@ -99,8 +103,7 @@ class Channel:
                     self.bad_bytes += len(m.get_msgbuf() or b"")
                 continue
             self.rx_msgs += 1
-            out.append(m)
-        return out
+            yield m
 
 
 class Endpoint:

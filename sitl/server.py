@@ -269,14 +269,12 @@ class SitlServer(MessageHandlers):
 
     def _receive(self, ch: Channel, data: bytes) -> None:
         before = ch.bad_bytes
-        msgs = ch.parse(data)
-        self.counters.bad_bytes += ch.bad_bytes - before
         peer = (id(ch), ch.last_peer)
         if peer not in self._known_peers:
             self._known_peers.add(peer)
             if self.opts.lockstep:
                 self.send(ch, self.tele.heartbeat(), bypass_faults=True)  # frozen time: say hello once
-        for m in msgs:
+        for m in ch.parse(data):
             self.counters.rx_msgs += 1
             lockstep_ctl = self.opts.lockstep and m.get_type() == "TIMESYNC"
             due = self.sim.now_us if lockstep_ctl else self.faults.incoming(self.sim.now_us)
@@ -291,6 +289,7 @@ class SitlServer(MessageHandlers):
                 except Exception as e:  # a message we cannot digest must never stop the vehicle
                     self.counters.ignored += 1
                     print(f"sitl: ignored {m.get_type()}: {e!r}", file=sys.stderr)
+        self.counters.bad_bytes += ch.bad_bytes - before
 
     def request_stop(self, *_: object) -> None:
         self._stop = True
