@@ -203,9 +203,8 @@ class MissionBrain:
                 self.belief.predict(self._last_action, self.T_hat, self._last_reference)
             if fix is not None:
                 self.belief.update(fix[0], fix[1])
-            bearing = reference_bearing(self.mission, progress, self.belief.mean_enu)
-            if abs(math.remainder(bearing - self.belief.grid.frame.bearing_rad, 2 * math.pi)) > 1e-9:
-                self.belief.recentre(bearing_rad=bearing)
+            # the belief's window follows the vehicle by whole-cell shifts in its own frame; the
+            # planner resamples it onto the current leg's frame, so it is never rotated here
         decision = self.planner.decide(self.belief, t_s, self.T_hat, progress, self.rng)
         self._last_action = decision.action_index
         self._last_reference = decision.reference_bearing_rad
