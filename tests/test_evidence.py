@@ -333,3 +333,38 @@ def test_anchor_ties_consecutive_steps() -> None:
     ev.finish_step(10.0)
     ev.start_step(10.0, 0.0, 2.0)
     assert ev._anchor is None
+
+
+@pytest.mark.slow
+def test_evidence_is_calibrated_on_the_sitl(tmp_path) -> None:
+    """End to end over MAVLink: the demo's per-step evidence against the SITL's true deviation."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    mcap_reader = pytest.importorskip("mcap.reader")
+    log = tmp_path / "demo.mcap"
+    script = Path(sys.executable).with_name("tvpomdp-hil")
+    p = subprocess.run([str(script), "demo", "--scenario", "usv-s2", "--duration", "400", "--json", "--no-progress",
+                        "--log", str(log)], capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    steps, dev_t, dev_v = [], [], []
+    with open(log, "rb") as f:
+        for _, ch, msg in mcap_reader.make_reader(f).iter_messages(topics=["/estimate", "/truth/deviation"]):
+            d = json.loads(msg.data)
+            if ch.topic == "/estimate" and d.get("usable"):
+                steps.append(d)
+            elif ch.topic == "/truth/deviation":
+                dev_t.append(d["t_s"])
+                dev_v.append(d["deviation_deg"])
+    assert len(steps) > 30
+    order = np.argsort(dev_t, kind="stable")
+    t_arr, v_arr = np.asarray(dev_t)[order], np.asarray(dev_v)[order]
+    theta = np.array([v_arr[np.searchsorted(t_arr, s["step_start_s"] + 5.0, side="right") - 1] for s in steps])
+    res = np.array([s["residual_deg"] for s in steps])
+    sig = np.array([s["sigma_deg"] for s in steps])
+    z = np.array([s["z"] for s in steps])
+    norm = (res + theta) / sig  # the SITL's deviation is clockwise-positive, the residual ENU
+    assert 0.6 < norm.std() < 1.4 and abs(norm.mean()) < 0.5
+    assert z[theta == 0].mean() > z[theta != 0].mean() + 0.3
