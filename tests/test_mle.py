@@ -17,7 +17,7 @@ from tvpomdp_hil.estimation import (
     log_likelihood,
     mle2,
 )
-from tvpomdp_hil.estimation.mle import _solve_general
+from tvpomdp_hil.estimation.mle import _fast_small, _solve_general
 
 cvxopt = pytest.importorskip("cvxopt")
 from cvxopt import matrix, solvers, spdiag  # noqa: E402
@@ -207,6 +207,19 @@ def test_k2_fast_path_equals_general_path(inst) -> None:
     if d > 0 and c.sum() > 0:
         np.testing.assert_allclose(fast, _solve_general(c, q.copy(), d).p, atol=1e-14)
     np.testing.assert_allclose(fast[0], mle2(c[0], c[1], q[0], d), atol=1e-15)
+
+
+@settings(max_examples=300, deadline=None)
+@given(instances(k_min=3, k_max=24))
+def test_pure_python_small_k_path_equals_numpy_path(inst) -> None:
+    c, q, d = inst
+    fast = _fast_small(c, q, d)
+    ref = constrained_weighted_mle_kkt(c, q, d)
+    if fast is None:  # deferred (saturation) to the numpy path
+        assert ref.saturated or d == 0.0 or not np.any(c > 0)
+        return
+    np.testing.assert_allclose(fast.p, ref.p, atol=1e-13)
+    np.testing.assert_allclose(constrained_weighted_mle(c, q, d), ref.p, atol=1e-13)
 
 
 @settings(max_examples=100, deadline=None)

@@ -1,7 +1,20 @@
-"""Estimation core: the exact rate-bounded MLE, MPSE and baseline estimators (pure, no I/O)."""
+"""Estimation core (pure, no I/O): the exact rate-bounded MLE, MPSE and baseline estimators.
+
+* :func:`constrained_weighted_mle` -- exact KKT solution of ``max sum c log p`` on the simplex within
+  ``|p - previous| <= delta``; :func:`coupled_weighted_mle_osqp` for coupled rows (SQP with OSQP).
+* :class:`Estimator` -- the one online interface: ``reset(prior)``, ``update(t, likelihood, z)`` ->
+  estimate (``estimate[0] = T_t``), ``estimate``, ``name``. Evidence and EM design:
+  :mod:`~tvpomdp_hil.estimation.base`, :mod:`~tvpomdp_hil.estimation.em`.
+* :class:`MPSE` and the baselines :class:`ClassicalMLE`, :class:`WindowMLE`, :class:`DiscountedMLE`,
+  :class:`BOCPD`; :func:`make_estimator` builds any of them by name.
+* :mod:`~tvpomdp_hil.estimation.synthetic` -- the paper's scenarios as synthetic evidence.
+"""
 
 from __future__ import annotations
 
+from tvpomdp_hil.estimation.base import Estimator, WindowBuffer, nominal_score
+from tvpomdp_hil.estimation.baselines import BOCPD, ClassicalMLE, DiscountedMLE, WindowMLE
+from tvpomdp_hil.estimation.em import maximise_weighted_mixture, weighted_log_likelihood
 from tvpomdp_hil.estimation.errors import EstimationInputError
 from tvpomdp_hil.estimation.mle import (
     CoupledSolution,
@@ -12,14 +25,30 @@ from tvpomdp_hil.estimation.mle import (
     log_likelihood,
     mle2,
 )
+from tvpomdp_hil.estimation.mpse import MPSE, MPSEParams, mpse_weights
+from tvpomdp_hil.estimation.registry import ESTIMATORS, make_estimator
 
 __all__ = [
+    "BOCPD",
+    "ClassicalMLE",
     "CoupledSolution",
+    "DiscountedMLE",
+    "ESTIMATORS",
+    "Estimator",
     "EstimationInputError",
     "KKTSolution",
+    "MPSE",
+    "MPSEParams",
+    "WindowBuffer",
+    "WindowMLE",
     "constrained_weighted_mle",
     "constrained_weighted_mle_kkt",
     "coupled_weighted_mle_osqp",
     "log_likelihood",
+    "make_estimator",
+    "maximise_weighted_mixture",
     "mle2",
+    "mpse_weights",
+    "nominal_score",
+    "weighted_log_likelihood",
 ]

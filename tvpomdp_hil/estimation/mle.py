@@ -167,6 +167,99 @@ def _fast2(counts: object, previous: object, delta: object) -> np.ndarray | None
     return np.array([p0, 1.0 - p0])
 
 
+#: Up to this many outcomes the solver runs on Python floats (numpy call overhead dominates below).
+SMALL_K = 24
+
+
+def _fast_small(counts: object, previous: object, delta: object) -> KKTSolution | None:
+    """Scalar-checked, pure-Python solve for ``k <= SMALL_K``; ``None`` defers to the numpy path.
+
+    Same KKT sweep as :func:`_solve_general`: walk the breakpoints in increasing ``lam`` keeping
+    ``S_fixed`` (mass of outcomes at a bound) and ``C_free`` (counts of the free ones); the root is
+    ``C_free / (1 - S_fixed)`` in the first interval that contains it.
+    """
+    try:
+        c = np.asarray(counts, dtype=float)
+        q = np.asarray(previous, dtype=float)
+        if c.ndim != 1 or q.shape != c.shape or not (3 <= c.size <= SMALL_K):
+            return None
+        cl = c.tolist()
+        ql = q.tolist()
+        d = float(delta)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    k = len(cl)
+    qsum = 0.0
+    for cj, qj in zip(cl, ql, strict=True):
+        # NaN fails every comparison and drops to the checked path, which raises
+        if not (0.0 <= cj < math.inf and qj >= -PREVIOUS_TOL and qj <= 1.0 + PREVIOUS_TOL):
+            return None
+        qsum += qj
+    if not (abs(qsum - 1.0) <= PREVIOUS_TOL * k and d >= 0.0):
+        return None
+    if qsum != 1.0 or min(ql) < 0.0:
+        ql = [max(qj, 0.0) for qj in ql]
+        s = sum(ql)
+        ql = [qj / s for qj in ql]
+    cmax = max(cl)
+    if d == 0.0 or cmax <= 0.0:
+        return KKTSolution(np.array(ql), 0.0, False)
+    if d >= 1.0:
+        s = sum(cl)
+        return KKTSolution(np.array([cj / s for cj in cl]), s, False)
+    lo = [qj - d if qj > d else 0.0 for qj in ql]
+    hi = [qj + d if qj + d < 1.0 else 1.0 for qj in ql]
+    s_fixed = 0.0
+    events: list[tuple[float, int, int]] = []  # (lam, kind 0 = leaves hi / 1 = reaches lo, j)
+    for j in range(k):
+        cj = cl[j]
+        if cj > 0.0:
+            s_fixed += hi[j]
+            events.append((cj / hi[j], 0, j))
+            if lo[j] > 0.0:
+                events.append((cj / lo[j], 1, j))
+        else:
+            s_fixed += lo[j]
+    if s_fixed <= 1.0:  # saturation
+        return None  # rare; the numpy path implements the closest-to-previous tie-break
+    events.sort()
+    c_free = 0.0
+    n_free = 0
+    lam = events[-1][0]
+    n_ev = len(events)
+    for e in range(n_ev):
+        lam_e, kind, j = events[e]
+        if kind == 0:
+            s_fixed -= hi[j]
+            c_free += cl[j]
+            n_free += 1
+        else:
+            s_fixed += lo[j]
+            c_free -= cl[j]
+            n_free -= 1
+        if n_free == 0:
+            c_free = 0.0
+            if s_fixed <= 1.0 + 1e-12:  # g reaches 1 exactly here and stays flat
+                lam = lam_e
+                break
+            continue
+        if s_fixed < 1.0:
+            cand = c_free / (1.0 - s_fixed)
+            nxt = events[e + 1][0] if e + 1 < n_ev else math.inf
+            if cand <= nxt:
+                lam = max(cand, lam_e)
+                break
+    p = [0.0] * k
+    for j in range(k):
+        cj = cl[j]
+        if cj > 0.0:
+            v = cj / lam
+            p[j] = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+        else:
+            p[j] = lo[j]
+    return KKTSolution(np.array(p), lam, False)
+
+
 def _saturated_tiebreak(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, mass: float) -> np.ndarray:
     """``clip(q + tau, lo, hi)`` with ``tau`` such that the result sums to ``mass`` (exact, piecewise linear)."""
     if q.size == 0:
@@ -273,6 +366,9 @@ def constrained_weighted_mle(counts: object, previous: object, delta: float) -> 
     fast = _fast2(counts, previous, delta)
     if fast is not None:
         return fast
+    small = _fast_small(counts, previous, delta)
+    if small is not None:
+        return small.p
     c, q, d = _validate(counts, previous, delta)
     if c.size == 2:
         p0 = mle2(float(c[0]), float(c[1]), float(q[0]), d)
@@ -343,6 +439,12 @@ def coupled_weighted_mle_osqp(
         eps: OSQP ``eps_abs = eps_rel`` per QP.
     """
     import osqp  # local import: only this path needs it
+
+    usable = {
+        int(osqp.SolverStatus.OSQP_SOLVED),
+        int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+        int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED),
+    }
 
     c = np.asarray(counts, dtype=float)
     q = np.asarray(previous, dtype=float)
@@ -436,14 +538,16 @@ def coupled_weighted_mle_osqp(
         bad = pos & (hi <= 0.0)
         cf = np.where(bad, 0.0, cf)
         pos = cf > 0.0
-    scale = max(float(cf.max()), 1e-300)
+    cf = cf / max(float(cf.max()), 1e-300)  # scale invariance: same optimum, better conditioned QPs
 
     def hess_diag(p: np.ndarray) -> np.ndarray:
         h = np.zeros(nv)
         h[:n][pos] = cf[pos] / p[pos] ** 2
-        h[:n] += 1e-9 * scale  # proximal term: the fixed point of the iteration is still a KKT point
-        if use_s:
-            h[n:] = 1e-9 * scale
+        # proximal term (a fraction of the typical curvature) on every coordinate: it keeps the QP
+        # strongly convex where counts are 0 (otherwise an LP, slow for ADMM at tight eps); the
+        # fixed point of the iteration is still a KKT point of the original problem
+        mu = 1e-4 * float(np.median(h[:n][pos])) if np.any(pos) else 1.0
+        h += mu
         return h
 
     hdiag = hess_diag(x)
@@ -461,7 +565,7 @@ def coupled_weighted_mle_osqp(
         polishing=False,
         eps_abs=eps,
         eps_rel=eps,
-        max_iter=200000,
+        max_iter=50000,
         check_termination=10,
     )
     xs = np.zeros(nv)
@@ -482,15 +586,17 @@ def coupled_weighted_mle_osqp(
         solver.update(Px=hdiag, q=qvec)
         if y_prev is not None:
             solver.warm_start(x=xs, y=y_prev)
-        # raise_error=False: at eps ~1e-10 OSQP may report "solved inaccurate" (status 2) on a QP
-        # step, which is still a usable step (the line search guards the true objective)
+        # raise_error=False: at eps ~1e-10 OSQP may stop "solved inaccurate" or at max_iter
+        # on a QP step; that is still a usable direction (the line search guards the objective),
+        # it just cannot certify convergence
         res = solver.solve(raise_error=False)
-        if res.info.status_val not in (1, 2):
+        if res.info.status_val not in usable or not np.all(np.isfinite(res.x)):
             raise RuntimeError(f"OSQP failed on an SQP step: {res.info.status}")
+        inexact = res.info.status_val != int(osqp.SolverStatus.OSQP_SOLVED)
         y_prev = res.y
         step = res.x - xs
         dec = float(np.dot(step[:n] ** 2, hdiag[:n]))
-        if dec <= tol:
+        if dec <= tol and not inexact:
             xs = res.x
             x = xs[:n]
             converged = True
@@ -518,4 +624,4 @@ def coupled_weighted_mle_osqp(
         viol = max(viol, float(np.max(dist - row_l1)))
     if shared_l1 is not None:
         viol = max(viol, float(dist.sum() - shared_l1))
-    return CoupledSolution(p, objective(pf), it, converged, max(viol, 0.0))
+    return CoupledSolution(p, log_likelihood(c.ravel(), pf), it, converged, max(viol, 0.0))

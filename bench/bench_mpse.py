@@ -1,0 +1,215 @@
+"""MPSE bench: update cost with a 200-sample window, and MAE of every estimator on the paper's schedules.
+
+Run:  .venv/bin/python bench/bench_mpse.py [--seeds 40] [--sections timing,table,variants,grid]
+
+* timing: median wall time of one full MPSE update (weights + EM estimate) with a 200-observation
+  window, and its two parts.
+* table: MAE (mean and 95% CI over seeds) per estimator, scenario and sensor noise (2 and 4 deg),
+  all estimators at their shipped defaults, plus the paired difference MPSE - each baseline.
+* variants: MPSE with one setting changed at a time from the shipped defaults (negative
+  autocorrelation treatment, score scaling, window, weights, eps, warm-up, EM vs Newton).
+* grid: the selection sweep the defaults were chosen from (mean MAE over all ten cells, on seeds
+  disjoint from the ones the table reports); slow, not run by default.
+
+Synthetic evidence: :mod:`tvpomdp_hil.estimation.synthetic` (75 decision steps on [0, 20] s).
+Seeds: the table and variants use seeds 100.., the grid uses 0..19.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import time
+from dataclasses import asdict
+from multiprocessing import Pool
+
+import numpy as np
+from scipy import stats
+
+from tvpomdp_hil.estimation import MPSE, MPSEParams, make_estimator, mpse_weights
+from tvpomdp_hil.estimation.em import maximise_weighted_mixture
+from tvpomdp_hil.estimation.synthetic import SCENARIOS, generate_evidence, mae, run_estimator
+
+DEG = math.pi / 180.0
+NOISES = (2.0, 4.0)
+TV = ("usv_s2", "rover_s2", "rover_s3")
+BASELINES = ("classical", "window", "discounted", "bocpd")
+
+
+def evidence(seeds: range) -> dict[tuple[str, float], list]:
+    return {
+        (sc, so): [generate_evidence(sc, np.random.default_rng(10_000 * s + 17), sigma_obs=so * DEG) for s in seeds]
+        for sc in SCENARIOS
+        for so in NOISES
+    }
+
+
+def run_all(evs: dict, name: str, **params: object) -> dict[tuple[str, float], np.ndarray]:
+    out = {}
+    for (sc, so), lst in evs.items():
+        est = make_estimator(name, SCENARIOS[sc].delta_max, **params)
+        out[(sc, so)] = np.array([mae(run_estimator(est, ev), ev.T) for ev in lst])
+    return out
+
+
+def ci95(x: np.ndarray) -> float:
+    return float(stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else math.nan
+
+
+def header() -> str:
+    cells = " ".join(f"{sc:>8}/{int(so)}" for sc in SCENARIOS for so in NOISES)
+    return f"{'':44s} {cells} | {'tv':>6} {'all':>6}"
+
+
+def row(label: str, res: dict) -> str:
+    cells = " ".join(f"{res[(sc, so)].mean():>10.3f}" for sc in SCENARIOS for so in NOISES)
+    tv = np.mean([res[(sc, so)].mean() for sc in TV for so in NOISES])
+    allm = np.mean([v.mean() for v in res.values()])
+    return f"{label:44s} {cells} | {tv:6.3f} {allm:6.3f}"
+
+
+def section_timing() -> None:
+    print("== timing: one MPSE update (weights + estimate), 200-observation window ==")
+    ev = generate_evidence("usv_s2", np.random.default_rng(0), n_steps=2400)
+    for method in ("em", "newton"):
+        est = MPSE(window=200, method=method)
+        est.reset([0.5, 0.5])
+        for i in range(200):
+            est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+        times = []
+        for i in range(200, ev.t.size):
+            t0 = time.perf_counter()
+            est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+            times.append(time.perf_counter() - t0)
+        tt = np.array(times) * 1e6
+        print(f"method={method:6s} median {np.median(tt):7.1f} us   p90 {np.percentile(tt, 90):7.1f} us   "
+              f"(n={tt.size}, window full)")
+    prm = MPSEParams(window=200)
+    buf_t, buf_z, buf_l = ev.t[:200].copy(), ev.z[:200].copy(), ev.likelihood[:200].copy()
+    reps = 3000
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        w = mpse_weights(float(buf_t[-1]), buf_t, buf_z, prm)
+    tw = (time.perf_counter() - t0) / reps * 1e6
+    anchor = np.array([0.6, 0.4])
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        maximise_weighted_mixture(buf_l, w, anchor, 0.02, iters=prm.em_iters, tol=prm.em_tol)
+    te = (time.perf_counter() - t0) / reps * 1e6
+    print(f"parts: weights {tw:.1f} us, EM estimate {te:.1f} us (cold start at a fixed anchor)\n")
+
+
+def section_table(evs: dict) -> dict:
+    print(f"== MAE per estimator (shipped defaults), mean +- 95% CI over {len(next(iter(evs.values())))} seeds ==")
+    prm = MPSEParams()
+    print("MPSE defaults:", {k: v for k, v in asdict(prm).items() if k != "delta_max"},
+          "; delta_max per scenario:", {k: v.delta_max for k, v in SCENARIOS.items()})
+    res = {name: run_all(evs, name) for name in ("mpse",) + BASELINES}
+    print(f"{'scenario':>9} {'noise':>5} " + " ".join(f"{n:>15}" for n in res))
+    for sc in SCENARIOS:
+        for so in NOISES:
+            cells = " ".join(f"{res[n][(sc, so)].mean():7.3f}+-{ci95(res[n][(sc, so)]):5.3f}" for n in res)
+            print(f"{sc:>9} {int(so):>4}d {cells}")
+    print("\npaired difference MPSE - baseline (negative = MPSE better), mean +- 95% CI:")
+    print(f"{'scenario':>9} {'noise':>5} " + " ".join(f"{n:>15}" for n in BASELINES))
+    for sc in SCENARIOS:
+        for so in NOISES:
+            cells = []
+            for n in BASELINES:
+                d = res["mpse"][(sc, so)] - res[n][(sc, so)]
+                mark = "*" if abs(d.mean()) > ci95(d) else " "
+                cells.append(f"{d.mean():+7.3f}+-{ci95(d):5.3f}{mark}")
+            print(f"{sc:>9} {int(so):>4}d " + " ".join(cells))
+    print("(* = the CI excludes 0)\n")
+    print(header())
+    for n, r in res.items():
+        print(row(n, r))
+    print()
+    return res
+
+
+def section_variants(evs: dict) -> None:
+    print("== MPSE variants (mean MAE) ==")
+    d = MPSEParams()
+    blocks: list[tuple[str, list[tuple[str, dict]]]] = []
+    one = [("shipped defaults", {})]
+    for w in (10, 20, 40, 75):
+        one.append((f"window={w}", {"window": w}))
+    for eps in (0.5, 2.0, 8.0):
+        one.append((f"eps={eps}", {"eps": eps}))
+    for wa, wr, wd in ((0, 0, 0), (1, 0, 0), (0, 0, 1), (0.5, 1, 0), (0, 1, 0.5), (0.5, 1, 0.5), (1, 1, 1)):
+        one.append((f"w=({wa},{wr},{wd})", {"w_a": wa, "w_r": wr, "w_d": wd}))
+    for warm in (0, 5, 10):
+        one.append((f"warmup={warm}", {"warmup": warm}))
+    for ps in (0.0, 2.0, 5.0):
+        one.append((f"prior_strength={ps}", {"prior_strength": ps}))
+    one.append(("warmup=0, prior_strength=0 (paper's scheme)", {"warmup": 0, "prior_strength": 0.0}))
+    one.append(("method=newton (exact optimum, k=2)", {"method": "newton"}))
+    one.append(("em_iters=3", {"em_iters": 3}))
+    blocks.append(("one setting changed from the shipped defaults", one))
+    full = {"w_a": 1.0, "w_r": 1.0, "w_d": 1.0}
+    paper = []
+    for neg in ("clip", "abs", "shift"):
+        paper.append((f"negative={neg}", {**full, "negative": neg}))
+    for norm in ("sum", "max", "none"):
+        paper.append((f"normalise={norm}", {**full, "normalise": norm}))
+    paper.append(("normalise=none, eps=1e-3 (raw, paper-like)", {**full, "normalise": "none", "eps": 1e-3}))
+    paper.append(("window=75, w=(0.5,1,0.5), eps=0.5", {"window": 75, "w_a": 0.5, "w_r": 1.0, "w_d": 0.5,
+                                                        "eps": 0.5}))
+    blocks.append(("all three paper scores, w=(1,1,1), other settings shipped", paper))
+    del d
+    for title, variants in blocks:
+        print(f"-- {title}")
+        print(header())
+        for label, kw in variants:
+            print(row(label, run_all(evs, "mpse", **kw)), flush=True)
+    print()
+
+
+def _grid_job(args: tuple[dict, dict]) -> tuple[dict, dict]:
+    evs, kw = args
+    return kw, run_all(evs, "mpse", **kw)
+
+
+def section_grid(evs: dict, jobs: int) -> None:
+    print("== selection grid (tuning seeds), best 25 by mean MAE over all ten cells ==")
+    grid = []
+    for window, (wa, wr, wd), eps, warm, ps in itertools.product(
+        (20, 40, 75), itertools.product((0, 0.5, 1), (0, 0.5, 1), (0, 0.5, 1)), (0.5, 2.0, 8.0), (0, 5), (2.0, 5.0)
+    ):
+        if wr == 0 and eps != 2.0:
+            continue
+        grid.append({"window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps, "warmup": warm,
+                     "prior_strength": ps})
+    with Pool(jobs) as pool:
+        results = pool.map(_grid_job, [(evs, kw) for kw in grid], chunksize=8)
+    scored = [(np.mean([v.mean() for v in res.values()]), kw, res) for kw, res in results]
+    scored.sort(key=lambda s: s[0])
+    print(header())
+    for _, kw, res in scored[:25]:
+        print(row(" ".join(f"{k}={v}" for k, v in kw.items()), res))
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=40, help="seeds for table and variants (>= 20)")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes for the grid")
+    ap.add_argument("--sections", default="timing,table,variants", help="comma list: timing,table,variants,grid")
+    args = ap.parse_args()
+    sections = set(args.sections.split(","))
+    if "timing" in sections:
+        section_timing()
+    if sections & {"table", "variants"}:
+        evs = evidence(range(100, 100 + args.seeds))
+        if "table" in sections:
+            section_table(evs)
+        if "variants" in sections:
+            section_variants(evs)
+    if "grid" in sections:
+        section_grid(evidence(range(20)), args.jobs)
+
+
+if __name__ == "__main__":
+    main()
