@@ -71,7 +71,12 @@ Assumptions, and what to change when they fail
     makes ``σ_χ`` optimistic: set ``course_noise_rad`` (and, for the track filter, ``gps_sigma_m``)
     from a recorded static log. The receiver's Doppler velocity is not used (the SITL's is as noisy
     as differencing fixes 1 s apart). The residual is counter-clockwise positive (ENU); the SITL's
-    ``TRUE_DEV`` is clockwise positive, so ``δ ≈ −TRUE_DEV``.
+    ``TRUE_DEV`` is clockwise positive, so ``δ ≈ −TRUE_DEV``. Decision steps should fall on the
+    disturbance periods (``t = k P`` since arming); a step that straddles two periods mixes
+    outcomes. Measured end to end against the bundled SITL over MAVLink (``tvpomdp-hil demo``,
+    USV, 40 steps): ``(δ + TRUE_DEV)/σ_χ`` spreads 0.81, mean ``z`` 0.83 on nominal steps and 0.20 on
+    deviated ones, information per step 0.54 (the pure model's: 0.53–0.60); rover, 30 steps: 0.88,
+    0.66 / 0.32, 0.22 (pure model 0.26).
 
 In the controller loop::
 
