@@ -414,3 +414,107 @@ def test_cli_errors_are_one_line_and_duration_stops_it(tmp_path: Path) -> None:
     assert "proxy: listen udpin:127.0.0.1:" in r.stdout  # empty host binds loopback
     assert "frames_in" in r.stdout
     assert json.loads(stats.read_text())["running"] is False
+
+
+# ------------------------------------------------------------------ against the bundled SITL
+def _sitl(*extra: str) -> Any:
+    from sitl.testing import SitlProcess
+
+    return SitlProcess(["--vehicle", "usv", "--speedup", "1", "--max-wall-s", "90", "--link", "tcpin:127.0.0.1:0",
+                        "--link", "udpin:127.0.0.1:0", *extra])
+
+
+@pytest.mark.timeout(120)
+def test_tcp_gcs_through_lossy_proxy_to_sitl_counts_match(tmp_path: Path) -> None:
+    """Raw TCP GCS → proxy (tcpin → tcp) → SITL: what the GCS parsed equals what the proxy let through."""
+    import select
+    import socket
+
+    from tvpomdp_hil.mav import codec
+    from tvpomdp_hil.mav.dialect import new_parser
+    from tvpomdp_hil.mav.link import offline_link
+
+    with _sitl() as sitl, proxy_process(tmp_path, f"tcp:127.0.0.1:{sitl.port}", "--loss", "down=0.3", "--latency",
+                                        "up=50", "--seed", "9", listen="tcpin:127.0.0.1:0") as px:
+        gcs = socket.create_connection(("127.0.0.1", px.port), timeout=5)
+        packer = new_parser(255, 190)
+        parser = offline_link()
+        counts: Counter[str] = Counter()
+        acks = 0
+
+        def send(msg: Any) -> None:
+            gcs.sendall(bytes(msg.pack(packer)))
+            packer.seq = (packer.seq + 1) % 256
+
+        def read(timeout_s: float) -> bool:
+            nonlocal acks
+            if not select.select([gcs], [], [], timeout_s)[0]:
+                return True
+            data = gcs.recv(65536)
+            for m in parser.feed(data):
+                counts[m.get_type()] += 1
+                acks += m.get_type() == "COMMAND_ACK"
+            return bool(data)
+
+        try:
+            end = time.monotonic() + 4.0
+            next_hb = 0.0
+            while time.monotonic() < end:
+                if time.monotonic() >= next_hb:
+                    send(codec.gcs_heartbeat())
+                    send(codec.cmd_set_message_interval(24, 10.0, target_system=1))  # GPS_RAW_INT at 10 Hz
+                    next_hb = time.monotonic() + 1.0
+                read(0.05)
+            stats = px.stop()
+            while read(1.0):  # the proxy closed its side: drain what it wrote, up to EOF
+                pass
+        finally:
+            gcs.close()
+    down, up = stats["down"], stats["up"]
+    by_id = {int(k): v for k, v in down["intact_out_by_msgid"].items()}
+    assert counts["GPS_RAW_INT"] == by_id[24] > 10
+    assert counts["HEARTBEAT"] == by_id[0] >= 1
+    assert parser.stats.frames_in == down["frames_out"] and parser.stats.bad_frames == 0
+    assert binomial_ok(down["dropped"], down["frames_in"], 0.3)
+    assert up["dropped"] == 0 and up["delayed"] == up["passed"] and acks >= 1
+    check_identity(down)
+
+
+@pytest.mark.timeout(120)
+def test_vehicle_through_lossy_slow_proxy_to_sitl(tmp_path: Path) -> None:
+    """Our Vehicle (udpout) → proxy (30% loss, 200±50 ms each way) → SITL (udpin).
+
+    The controller's raw-frame tap (what an MCAP log records) sees exactly the GPS_RAW_INT frames
+    the proxy let through; the Vehicle turns those after the first heartbeat into fixes.
+    """
+    from tvpomdp_hil.errors import TvpomdpError
+    from tvpomdp_hil.mav import Fix, Vehicle
+
+    with _sitl() as sitl, proxy_process(tmp_path, sitl.url("udpin"), "--loss", "0.3", "--latency", "200±50",
+                                        "--seed", "21") as px:
+        link = connect(f"udpout:127.0.0.1:{px.port}")
+        tapped: Counter[int] = Counter()
+        link.add_tap(lambda f: tapped.update([f.msg_id]) if f.direction == "in" else None)
+        v = Vehicle(link, link_timeout_s=5.0)
+        fixes = 0
+        try:
+            v.wait_heartbeat(15)
+            try:
+                v.request_streams({24: 5.0}, timeout_s=1.0)
+            except TvpomdpError:
+                pass  # a lost request or ACK is fine here: the 1 Hz default stream still carries fixes
+            end = time.monotonic() + 4.0
+            while time.monotonic() < end:
+                fixes += sum(isinstance(r.item, Fix) for r in v.pump(0.05))
+            stats = px.stop()
+            t_end = time.monotonic() + 0.5
+            while time.monotonic() < t_end:
+                fixes += sum(isinstance(r.item, Fix) for r in v.pump(0.05))
+        finally:
+            link.close()
+    down, up = stats["down"], stats["up"]
+    assert tapped[24] == down["intact_out_by_msgid"].get("24", 0) > 5
+    assert tapped[0] == down["intact_out_by_msgid"]["0"]
+    assert 0 < fixes <= tapped[24]
+    assert binomial_ok(down["dropped"], down["frames_in"], 0.3) and binomial_ok(up["dropped"], up["frames_in"], 0.3)
+    assert 180 < down["mean_delay_ms"] < 260 and 180 < up["mean_delay_ms"] < 260
