@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -313,9 +314,10 @@ def run(args: argparse.Namespace) -> int:
         prior=args.prior, time_base=args.time_base, overrides=overrides, oracle=args.oracle,
         anchor=not args.no_anchor,
     )  # fmt: skip
-    if args.json:
-        json.dump(_nan_to_none(res), sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(_table(res))
+    text = json.dumps(_nan_to_none(res), indent=2) if args.json else _table(res)
+    try:
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:  # e.g. piped into head: not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
