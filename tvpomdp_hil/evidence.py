@@ -100,11 +100,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.special import ndtr
+
+if TYPE_CHECKING:
+    from .profiles import VehicleProfile
 
 __all__ = [
     "DEFAULT_HEADING_GAIN",
@@ -234,7 +238,7 @@ class EvidenceConfig:
     reacquire_after: int = 20
 
     @classmethod
-    def from_profile(cls, profile, **overrides) -> EvidenceConfig:  # noqa: ANN001 - VehicleProfile
+    def from_profile(cls, profile: VehicleProfile, **overrides: Any) -> EvidenceConfig:
         """The config for a :class:`~tvpomdp_hil.profiles.VehicleProfile` (GPS, disturbance, dynamics)."""
         kw = dict(
             gps_sigma_m=profile.gps.sigma_m,
