@@ -70,7 +70,7 @@ def main() -> int:
         if line.startswith("sitl: stopped"):
             print(line)
             cpu = re.search(r"([0-9.]+) sim-s/cpu-s", line)
-            if cpu:
+            if cpu and float(a.speedup) == 0:
                 print(f"bench_sitl: maximum sustainable speed-up on one core ~ {float(cpu.group(1)):.0f}x "
                       "(simulated seconds per CPU second of the SITL process)")
     return 0

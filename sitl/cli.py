@@ -27,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scenario", default=None, help="scenario name (usv-s1, usv-s2, rover-s1, rover-s2, rover-s3) or TOML path")
     g.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     g.add_argument("--home", default=None, metavar="LAT,LON,ALT,HDG", help="start point and heading (default: the scenario's)")
+    g.add_argument("--sysid", type=int, default=None, help="MAVLink system id of the vehicle (MAV_SYSID, default 1)")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
     g.add_argument("--gps-sigma", type=float, default=None, metavar="M", help="GPS horizontal noise sigma (SIM_GPS1_HSIGMA)")
     g.add_argument("--gps-hz", type=float, default=None, metavar="HZ", help="GPS fix rate (SIM_GPS1_HZ)")
@@ -89,6 +90,10 @@ def param_overrides(args: argparse.Namespace) -> dict[str, float]:
             o[name] = float(v)
     if args.no_disturbance:
         o["SIM_DIST_ENABLE"] = 0
+    if args.sysid is not None:
+        if not 1 <= args.sysid <= 255:
+            raise ConfigError(f"--sysid must be 1..255, got {args.sysid}")
+        o["MAV_SYSID"] = args.sysid
     return o
 
 

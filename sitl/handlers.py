@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from .telemetry import Telemetry
     from .vehicle import VehicleSim
 
-OWN_SYSID, OWN_COMPID = 1, 1
+OWN_COMPID = 1
 MAV_CMD = {
     "NAV_RETURN_TO_LAUNCH": 20, "DO_SET_MODE": 176, "DO_CHANGE_SPEED": 178, "DO_SET_HOME": 179,
     "DO_REPOSITION": 192, "NAV_SET_YAW_SPEED": 213, "DO_SET_MISSION_CURRENT": 224, "MISSION_START": 300,
@@ -63,14 +63,15 @@ class MessageHandlers:
 
     def _handle(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
         sysid = m.get_srcSystem()
-        if sysid == OWN_SYSID and m.get_srcComponent() == OWN_COMPID:
+        own = int(self.p["MAV_SYSID"])
+        if sysid == own and m.get_srcComponent() == OWN_COMPID:
             return  # our own echo
-        if int(self.p.get("MAV_OPTIONS", 0)) & 1 and sysid not in (int(self.p["MAV_GCS_SYSID"]), OWN_SYSID):
+        if int(self.p.get("MAV_OPTIONS", 0)) & 1 and sysid not in (int(self.p["MAV_GCS_SYSID"]), own):
             if m.get_type() not in ("RADIO", "RADIO_STATUS"):
                 self.counters.ignored += 1
                 return
         tgt = getattr(m, "target_system", None)
-        if tgt is not None and tgt not in (0, OWN_SYSID):
+        if tgt is not None and tgt not in (0, own):
             self.counters.ignored += 1
             return
         fn = self._dispatch.get(m.get_type())
@@ -313,7 +314,7 @@ class MessageHandlers:
     # ------------------------------------------------------------------ RC and manual
     def _on_manual_control(self, ch: Channel, m: mavlink.MAVLink_message) -> None:
         ap = self.sim.autopilot
-        if m.get_srcSystem() != int(self.p["MAV_GCS_SYSID"]) or m.target != OWN_SYSID:
+        if m.get_srcSystem() != int(self.p["MAV_GCS_SYSID"]) or m.target != int(self.p["MAV_SYSID"]):
             return
         ap.on_gcs_traffic(m.get_srcSystem())
         steer = None if m.y == 32767 else int(1500 + max(-1000, min(1000, m.y)) / 2)

@@ -96,6 +96,7 @@ class SitlServer(MessageHandlers):
         # the first --link is ArduPilot's SERIAL0 (USB): unsigned input is always accepted there
         ch.channel0 = not self.endpoints or ch.endpoint is self.endpoints[0]
         self._n_channels += 1
+        ch.codec.srcSystem = int(self.p["MAV_SYSID"])  # MAV_SYSID is read at boot, as ArduPilot does
         self.signing.apply(ch, ch.link_id, ch.channel0)
 
     def apply_signing(self) -> None:

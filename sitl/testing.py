@@ -104,13 +104,15 @@ class SitlProcess:
 
 
 class Gcs:
-    """A pymavlink GCS (sysid 255/190) that keeps sending heartbeats at 1 Hz of *simulated* time."""
+    """A pymavlink GCS (sysid 255/190 by default) sending HEARTBEAT at 1 Hz of *simulated* time (pass the
+    SITL's speed-up); waits are bounded in wall time, :meth:`sim_s` reads the vehicle's clock."""
 
-    def __init__(self, url: str, speedup: float = 1.0, sysid: int = 255) -> None:
+    def __init__(self, url: str, speedup: float = 1.0, sysid: int = 255, target: int = 1) -> None:
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink import mavutil  # the test side only; the SITL itself never uses mavutil
 
         self.m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190, dialect="ardupilotmega")
+        self.target = target  # the vehicle's sysid
         self.hb_period = 1.0 / speedup
         self._last_hb = 0.0
         self.last_hb_sim_s = 0.0
@@ -134,7 +136,7 @@ class Gcs:
         if msg.get_type() == "BAD_DATA":
             return None
         ms = getattr(msg, "time_boot_ms", None)
-        if ms is not None and msg.get_srcSystem() == 1:
+        if ms is not None and msg.get_srcSystem() == self.target:
             self.boot_ms = max(self.boot_ms, int(ms))
         if msg.get_type() == "STATUSTEXT":
             if msg.id == 0:
@@ -169,7 +171,7 @@ class Gcs:
 
     def command(self, cmd: int, *p: float, timeout: float = 5.0) -> int:
         params = list(p) + [0.0] * (7 - len(p))
-        self.m.mav.command_long_send(1, 1, cmd, 0, *params)
+        self.m.mav.command_long_send(self.target, 1, cmd, 0, *params)
         ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout)
         return int(ack.result)
 
@@ -177,7 +179,7 @@ class Gcs:
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, mode)
 
     def heartbeat(self, pred: Callable[[mavlink.MAVLink_message], bool], timeout: float = 10.0) -> mavlink.MAVLink_message:
-        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and pred(m), timeout)
+        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.target and pred(m), timeout)
 
     def wait_ready(self) -> None:
         self.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 15)
@@ -195,8 +197,8 @@ class Gcs:
         return found[0]
 
     def set_param(self, name: str, value: float, ptype: int = mavlink.MAV_PARAM_TYPE_REAL32) -> mavlink.MAVLink_message:
-        self.m.mav.param_set_send(1, 1, name.encode(), value, ptype)
+        self.m.mav.param_set_send(self.target, 1, name.encode(), value, ptype)
         return self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 5)
 
     def velocity(self, vn: float, ve: float, mask: int = 0x0DE7) -> None:
-        self.m.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
+        self.m.mav.set_position_target_local_ned_send(0, self.target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)

@@ -294,3 +294,20 @@ def test_gcs_failsafe_fires_and_clears_as_recorded() -> None:
             assert hb.custom_mode == 4  # the mode is not restored
         finally:
             g.close()
+
+
+@pytest.mark.timeout(60)
+def test_sysid_flag_changes_the_vehicle_id_and_what_it_answers() -> None:
+    with SitlProcess(["--vehicle", "turtlebot", "--speedup", "10", "--sysid", "7", "--max-wall-s", "30"]) as s:
+        g = Gcs(s.tcp_url, speedup=10.0)
+        try:
+            hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 7, 5)
+            assert hb.autopilot == 3
+            g.m.mav.command_long_send(7, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+            ack = g.wait("COMMAND_ACK", 5)
+            assert ack.get_srcSystem() == 7 and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+            g.m.mav.command_long_send(1, 1, 31998, 0, 0, 0, 0, 0, 0, 0, 0)  # addressed to another vehicle
+            with pytest.raises(AssertionError):
+                g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 31998, 1.0)
+        finally:
+            g.close()
