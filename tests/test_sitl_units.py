@@ -358,3 +358,58 @@ def test_sitl_never_imports_the_controller() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+# ---------------------------------------------------------------------- mission protocol, AUTO and RTL
+def test_mission_protocol_upload_retry_abandon_and_fence() -> None:
+    from sitl.mavlink import mavlink
+    from sitl.missionproto import Item, MissionProtocol
+
+    sent: list[tuple[str, object]] = []
+    changed: list[list[Item]] = []
+    home = Item(0, 16, 1, 0, 0, 0, 0, 10, 20, 0.0)
+    mp = MissionProtocol(lambda ch, m: sent.append((m.get_type(), m)), lambda: home, changed.append, lambda it: True)
+
+    def msg(m: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
+        m.pack(mavlink.MAVLink(None, 255, 190))  # gives it a source system/component
+        return m
+
+    mp.handle("ch", msg(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
+    assert sent[-1][0] == "MISSION_REQUEST" and sent[-1][1].seq == 0
+    mp.tick(0.5)
+    assert len(sent) == 1
+    mp.tick(1.01)
+    assert sent[-1][1].seq == 0 and len(sent) == 2  # re-requested after 1 s of silence
+    for seq in range(3):
+        mp.handle("ch", msg(mavlink.MAVLink_mission_item_int_message(1, 1, seq, 6, 16, 0, 1, 0, 0, 0, 0, 100 + seq, 200, 0, 0)), 1.1)
+    assert sent[-1][0] == "MISSION_ACK" and sent[-1][1].type == 0
+    assert [it.x for it in changed[-1]] == [101, 102]  # seq 0 is home, not stored
+    assert mp.count() == 3 and mp.all_items(0)[0] == home
+    mp.handle("ch", msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 1)), 2.0)  # a fence upload
+    mp.tick(11.0)
+    assert sent[-1][0] == "MISSION_ACK" and sent[-1][1].type == 15 and sent[-1][1].mission_type == 1  # abandoned
+    assert mp.count(1) == 0
+
+
+def test_auto_follows_the_mission_and_rtl_returns_home() -> None:
+    a = _ap()
+    a.set_mission([(5.0, 0.0), (5.0, 5.0)])
+    assert a.set_mode(Mode.AUTO)
+    a.arm()
+    pos = [0.0, 0.0]
+    t = 0.0
+    for _ in range(3000):
+        t += 0.02
+        act = a.update(t, NavEstimate(pos[0], pos[1], 0, 0, a.demand_heading_rad or 0.0, 0.0))
+        if a.demand_heading_rad is not None and act.throttle > 0:
+            pos[0] += 0.02 * 1.0 * math.cos(a.demand_heading_rad)
+            pos[1] += 0.02 * 1.0 * math.sin(a.demand_heading_rad)
+    assert ("reached", 1) in a.events and ("reached", 2) in a.events and (6, "Mission Complete") in a.texts
+    assert a.set_mode(Mode.RTL) and a.nav_target == (0.0, 0.0)
+    for _ in range(3000):
+        t += 0.02
+        act = a.update(t, NavEstimate(pos[0], pos[1], 0, 0, a.demand_heading_rad or 0.0, 0.0))
+        if a.demand_heading_rad is not None and act.throttle > 0:
+            pos[0] += 0.02 * math.cos(a.demand_heading_rad)
+            pos[1] += 0.02 * math.sin(a.demand_heading_rad)
+    assert (6, "Reached destination") in a.texts and math.hypot(*pos) <= 3.0 + 1e-6
