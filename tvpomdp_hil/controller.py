@@ -153,7 +153,9 @@ class MissionBrain:
             self._recent.popleft()
         self._last_fix_t = t_s
         if self.next_decision_t is None:
-            self.next_decision_t = t_s
+            # decision k falls at k·step of mission time (the disturbance periods of a simulator, and
+            # the natural clock of a real one, start at arming), at the first fix at or past it
+            self.next_decision_t = 0.0
         return FixOutcome(True, "", t_s >= self.next_decision_t - 1e-9)
 
     @property
