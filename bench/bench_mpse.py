@@ -72,32 +72,35 @@ def row(label: str, res: dict) -> str:
 def section_timing() -> None:
     print("== timing: one MPSE update (weights + estimate), 200-observation window ==")
     ev = generate_evidence("usv_s2", np.random.default_rng(0), n_steps=2400)
-    for method in ("em", "newton"):
-        est = MPSE(window=200, method=method)
-        est.reset([0.5, 0.5])
-        for i in range(200):
-            est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
-        times = []
-        for i in range(200, ev.t.size):
-            t0 = time.perf_counter()
-            est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
-            times.append(time.perf_counter() - t0)
-        tt = np.array(times) * 1e6
-        print(f"method={method:6s} median {np.median(tt):7.1f} us   p90 {np.percentile(tt, 90):7.1f} us   "
-              f"(n={tt.size}, window full)")
-    prm = MPSEParams(window=200)
-    buf_t, buf_z, buf_l = ev.t[:200].copy(), ev.z[:200].copy(), ev.likelihood[:200].copy()
-    reps = 3000
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        w = mpse_weights(float(buf_t[-1]), buf_t, buf_z, prm)
-    tw = (time.perf_counter() - t0) / reps * 1e6
-    anchor = np.array([0.6, 0.4])
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        maximise_weighted_mixture(buf_l, w, anchor, 0.02, iters=prm.em_iters, tol=prm.em_tol)
-    te = (time.perf_counter() - t0) / reps * 1e6
-    print(f"parts: weights {tw:.1f} us, EM estimate {te:.1f} us (cold start at a fixed anchor)\n")
+    configs = [("shipped weights", {}), ("all three scores w=(1,1,1)", {"w_a": 1.0, "w_r": 1.0, "w_d": 1.0})]
+    for label, kw in configs:
+        for method in ("em", "newton"):
+            est = MPSE(window=200, method=method, **kw)
+            est.reset([0.5, 0.5])
+            for i in range(200):
+                est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+            times = []
+            for i in range(200, ev.t.size):
+                t0 = time.perf_counter()
+                est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+                times.append(time.perf_counter() - t0)
+            tt = np.array(times) * 1e6
+            print(f"{label:28s} method={method:6s} median {np.median(tt):7.1f} us   "
+                  f"p90 {np.percentile(tt, 90):7.1f} us   (n={tt.size}, window full)")
+        prm = MPSEParams(window=200, **kw)
+        buf_t, buf_z, buf_l = ev.t[:200].copy(), ev.z[:200].copy(), ev.likelihood[:200].copy()
+        reps = 3000
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            w = mpse_weights(float(buf_t[-1]), buf_t, buf_z, prm)
+        tw = (time.perf_counter() - t0) / reps * 1e6
+        anchor = np.array([0.6, 0.4])
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            maximise_weighted_mixture(buf_l, w, anchor, 0.02, iters=prm.em_iters, tol=prm.em_tol)
+        te = (time.perf_counter() - t0) / reps * 1e6
+        print(f"{label:28s} parts: weights {tw:.1f} us, EM estimate {te:.1f} us (cold, fixed anchor)")
+    print()
 
 
 def section_table(evs: dict) -> dict:

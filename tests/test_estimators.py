@@ -194,8 +194,9 @@ def test_mpse_weights_degenerate_window() -> None:
 
 
 def test_mpse_beats_classical_on_drifting_schedule() -> None:
-    # USV scenario 2 (T = 1 - t/20), 20 seeds. Measured with the shipped defaults (bench_mpse):
-    # classical ~0.25, MPSE ~0.20; the margin below is a bit over half of that gap.
+    # USV scenario 2 (T = 1 - t/20, sensor noise 2 deg), seeds 500..519, shipped defaults. Measured:
+    # MPSE 0.192, classical 0.261, gap 0.069 (standard error 0.008), MPSE better on 19 of 20 seeds.
+    # The thresholds sit ~5 standard errors below that, so the test fails if the advantage halves.
     gaps = []
     for seed in range(20):
         ev = generate_evidence("usv_s2", np.random.default_rng(500 + seed))

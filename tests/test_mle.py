@@ -215,9 +215,7 @@ def test_pure_python_small_k_path_equals_numpy_path(inst) -> None:
     c, q, d = inst
     fast = _fast_small(c, q, d)
     ref = constrained_weighted_mle_kkt(c, q, d)
-    if fast is None:  # deferred (saturation) to the numpy path
-        assert ref.saturated or d == 0.0 or not np.any(c > 0)
-        return
+    assert fast is not None
     np.testing.assert_allclose(fast.p, ref.p, atol=1e-13)
     np.testing.assert_allclose(constrained_weighted_mle(c, q, d), ref.p, atol=1e-13)
 

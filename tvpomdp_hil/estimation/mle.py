@@ -220,8 +220,8 @@ def _fast_small(counts: object, previous: object, delta: object) -> KKTSolution 
                 events.append((cj / lo[j], 1, j))
         else:
             s_fixed += lo[j]
-    if s_fixed <= 1.0:  # saturation
-        return None  # rare; the numpy path implements the closest-to-previous tie-break
+    if s_fixed <= 1.0:  # saturation: counted at hi, the rest share the leftover closest to q
+        return KKTSolution(np.array(_tiebreak_small(cl, ql, lo, hi)), 0.0, True)
     events.sort()
     c_free = 0.0
     n_free = 0
@@ -258,6 +258,36 @@ def _fast_small(counts: object, previous: object, delta: object) -> KKTSolution 
         else:
             p[j] = lo[j]
     return KKTSolution(np.array(p), lam, False)
+
+
+def _tiebreak_small(cl: list[float], ql: list[float], lo: list[float], hi: list[float]) -> list[float]:
+    """Pure-Python saturation tie-break: counted outcomes at ``hi``, ``clip(q + tau)`` on the others."""
+    k = len(cl)
+    zero = [j for j in range(k) if cl[j] <= 0.0]
+    leftover = 1.0 - sum(hi[j] for j in range(k) if cl[j] > 0.0)
+    p = [hi[j] if cl[j] > 0.0 else 0.0 for j in range(k)]
+    if not zero:
+        return p
+    # h(tau) = sum clip(q + tau, lo, hi) rises with slope = number of free outcomes between kinks
+    events = sorted([(lo[j] - ql[j], 0) for j in zero] + [(hi[j] - ql[j], 1) for j in zero])
+    h = sum(lo[j] for j in zero)
+    slope = 0
+    tau_prev = events[0][0]
+    tau = events[-1][0]
+    if h >= leftover:
+        tau = tau_prev
+    else:
+        for tau_e, kind in events:
+            h_e = h + slope * (tau_e - tau_prev)
+            if slope > 0 and h_e >= leftover:
+                tau = tau_prev + (leftover - h) / slope
+                break
+            h, tau_prev = h_e, tau_e
+            slope += 1 if kind == 0 else -1
+    for j in zero:
+        v = ql[j] + tau
+        p[j] = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+    return p
 
 
 def _saturated_tiebreak(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, mass: float) -> np.ndarray:

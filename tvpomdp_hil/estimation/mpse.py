@@ -18,19 +18,44 @@ One decision step at a time (time ``t`` in s, likelihood vector ``l`` and score 
    from ``step_dt``; 1 if ``step_dt`` is None), by EM whose M-step is the exact solver
    (:mod:`tvpomdp_hil.estimation.em`), warm-started at ``p_{t-1}``.
 
-Decisions (measured in ``bench/bench_mpse.py``; figures in the project report):
+Decisions. Measured with ``bench/bench_mpse.py``: synthetic evidence from the paper's five
+scenarios at 2 and 4 deg sensor noise, 75 steps over 20 s. Figures are mean MAE over the ten cells
+("all") and over the six drifting cells ("tv"), 40 seeds not used for selection:
 
-* **Negative autocorrelations** would give negative weights, which make the objective non-concave
-  (and unbounded where a box touches 0). ``negative="clip"`` (default) uses ``max(rho, 0)``; ``"abs"``
-  uses ``|rho|``; ``"shift"`` uses ``(1 + rho) / 2``. Every weight is >= 0 in all three.
-* **Scaling**: the estimate is invariant to a common scale of the weights, so only the *relative*
-  size of the three terms matters. Raw, ``R`` of the newest sample is ``1/eps`` against ``~1/(t - t_i)``
-  for the rest and swamps ``A`` (in [0, 1]) and ``D`` (units of ``z``). ``normalise="sum"`` (default)
-  divides each term by its sum over the window before mixing, so ``w_a : w_r : w_d`` is the share of
-  the total weight each term contributes; ``"max"`` divides by the window maximum; ``"none"`` is the
-  paper's formula as written.
-* **Defaults** (one set for every vehicle and schedule, chosen from the sweep, never per scenario):
-  see :class:`MPSEParams`.
+* **Negative autocorrelations** would give negative weights. Those make the objective non-concave,
+  and unbounded where a box touches 0. ``negative="clip"`` (default) uses ``max(rho, 0)``; ``"abs"``
+  uses ``|rho|``; ``"shift"`` uses ``(1 + rho) / 2``. All three keep every weight >= 0. The variants
+  table shows which one MAE prefers when the autocorrelation score is on. With the shipped weights
+  the choice has no effect.
+* **Scaling.** The estimate does not change when all weights are scaled together, so only the
+  *relative* size of the three terms matters. Unscaled, the newest sample's ``R`` is ``1/eps``
+  against ``~1/(t - t_i)`` for the others, and it swamps ``A`` (in [0, 1]) and ``D`` (in units of
+  ``z``). ``normalise="sum"`` (default) divides each term by its window sum before mixing, so
+  ``w_a : w_r : w_d`` is each term's share of the total weight. ``"max"`` divides by the window
+  maximum. ``"none"`` is the paper's formula as written; with ``eps = 1e-3`` the newest sample then
+  carries almost all the weight.
+* **Why the weights must stay spread.** Once the box binds, the estimate moves by at most
+  ``delta_max`` towards the weighted-MLE target each step. It therefore follows the target's
+  *median* with a gain of about ``delta_max / sd(target)``. A target that a few samples dominate is
+  noisy, and the estimate then lags and random-walks. This is why concentrating the weight hurts:
+  raw recency, or autocorrelation alone (``w=(1,0,0)``: all 0.258 vs 0.205).
+* **Deviation score.** ``|z_i - mean(z)|`` upweights the minority outcome, which pulls the estimate
+  towards 0.5. That helps on the drifting schedules, where the estimate lags a falling ``T``
+  (``w=(0,1,0.5)``: tv 0.219 vs 0.245). It costs on the constant ones (all 0.219 vs 0.205).
+* **Warm-up and pseudo-counts (our additions; the paper has neither).** The rate bound limits how
+  fast the true ``T_t`` moves, not how wrong the prior guess is. From a 0.5 prior, a bounded
+  estimate needs 25 steps to reach a true 1.0. ``warmup=5`` leaves the first 5 updates unbounded.
+  ``prior_strength=2`` adds Dirichlet pseudo-counts (the same Beta(1,1) the baselines get), so that a
+  few soft observations do not put the target on a vertex. The paper's scheme (both off) gives all
+  0.234, tv 0.300, worse than the classical MLE's tv 0.278. The shipped settings give 0.205 / 0.245.
+* **Defaults**, one set for every vehicle and schedule (:class:`MPSEParams`). They are the best by
+  mean MAE over the ten cells of a grid on 20 separate tuning seeds (window, three weights, eps,
+  warm-up, pseudo-counts): window 20, recency only (``w_r=1, w_a=w_d=0``), eps 2 s, warm-up 5,
+  pseudo-counts 2. They were not tuned per scenario. Uniform weights within the same box come
+  within noise of them (all 0.206): on this evidence the memory prioritisation adds little beyond
+  the window and the rate bound.
+* **EM vs exact optimum.** With 10 warm-started EM iterations the MAE matches that of the exact 1-D
+  Newton optimum (``method="newton"``) to the third decimal.
 """
 
 from __future__ import annotations
