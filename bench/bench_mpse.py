@@ -8,6 +8,7 @@ Run:  .venv/bin/python bench/bench_mpse.py [--seeds 40] [--sections timing,table
   all estimators at their shipped defaults, plus the paired difference MPSE - each baseline.
 * variants: MPSE with one setting changed at a time from the shipped defaults (negative
   autocorrelation treatment, score scaling, window, weights, eps, warm-up, EM vs Newton).
+* controls: every estimator on two schedules nobody tuned for (T = t/20 rising; a sinusoid).
 * grid: the selection sweep the defaults were chosen from (mean MAE over all ten cells, on seeds
   disjoint from the ones the table reports); slow, not run by default.
 
@@ -29,7 +30,13 @@ from scipy import stats
 
 from tvpomdp_hil.estimation import MPSE, MPSEParams, make_estimator, mpse_weights
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture
-from tvpomdp_hil.estimation.synthetic import SCENARIOS, generate_evidence, mae, run_estimator
+from tvpomdp_hil.estimation.synthetic import (
+    CONTROL_SCENARIOS,
+    SCENARIOS,
+    generate_evidence,
+    mae,
+    run_estimator,
+)
 
 DEG = math.pi / 180.0
 NOISES = (2.0, 4.0)
@@ -170,6 +177,22 @@ def section_variants(evs: dict) -> None:
     print()
 
 
+def section_controls(seeds: range) -> None:
+    print("== control schedules (never used for selection): mean MAE +- 95% CI ==")
+    names = ("mpse",) + BASELINES
+    print(f"{'scenario':>11} {'noise':>5} " + " ".join(f"{n:>15}" for n in names))
+    for sc, scen in CONTROL_SCENARIOS.items():
+        for so in NOISES:
+            evs = [generate_evidence(sc, np.random.default_rng(10_000 * s + 17), sigma_obs=so * DEG) for s in seeds]
+            cells = []
+            for n in names:
+                est = make_estimator(n, scen.delta_max)
+                x = np.array([mae(run_estimator(est, ev), ev.T) for ev in evs])
+                cells.append(f"{x.mean():7.3f}+-{ci95(x):5.3f}")
+            print(f"{sc:>11} {int(so):>4}d " + " ".join(cells))
+    print()
+
+
 def _grid_job(args: tuple[dict, dict]) -> tuple[dict, dict]:
     evs, kw = args
     return kw, run_all(evs, "mpse", **kw)
@@ -199,7 +222,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=40, help="seeds for table and variants (>= 20)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes for the grid")
-    ap.add_argument("--sections", default="timing,table,variants", help="comma list: timing,table,variants,grid")
+    ap.add_argument("--sections", default="timing,table,variants,controls",
+                    help="comma list: timing,table,variants,controls,grid")
     args = ap.parse_args()
     sections = set(args.sections.split(","))
     if "timing" in sections:
@@ -210,6 +234,8 @@ def main() -> None:
             section_table(evs)
         if "variants" in sections:
             section_variants(evs)
+    if "controls" in sections:
+        section_controls(range(100, 100 + args.seeds))
     if "grid" in sections:
         section_grid(evidence(range(20)), args.jobs)
 

@@ -283,9 +283,16 @@ def test_bocpd_pruning_bounds_hypotheses() -> None:
 
 
 def brute_force_k2(ell: np.ndarray, w: np.ndarray, lo: float, hi: float) -> float:
-    grid = np.linspace(lo, hi, 200001)
+    """Reference: coarse grid, then a bounded scalar search around the best grid point."""
+    from scipy.optimize import minimize_scalar
+
+    grid = np.linspace(lo, hi, 2001)
     f = np.log(np.outer(grid, ell[:, 0]) + np.outer(1 - grid, ell[:, 1])) @ w
-    return float(grid[np.argmax(f)])
+    i = int(np.argmax(f))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = minimize_scalar(lambda p: -float(np.log(p * ell[:, 0] + (1 - p) * ell[:, 1]) @ w),
+                          bounds=(a, b), method="bounded", options={"xatol": 1e-12})
+    return float(res.x) if -res.fun >= f[i] else float(grid[i])
 
 
 @settings(max_examples=30, deadline=None)

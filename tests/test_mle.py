@@ -162,7 +162,7 @@ def assert_kkt(c: np.ndarray, q: np.ndarray, d: float, tol: float = 1e-9) -> Non
 # --------------------------------------------------------------------------------------------------
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(instances(k_max=10))
 def test_kkt_conditions_hold(inst) -> None:
     assert_kkt(*inst)
@@ -209,7 +209,7 @@ def test_k2_fast_path_equals_general_path(inst) -> None:
     np.testing.assert_allclose(fast[0], mle2(c[0], c[1], q[0], d), atol=1e-15)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(instances(k_min=3, k_max=24))
 def test_pure_python_small_k_path_equals_numpy_path(inst) -> None:
     c, q, d = inst

@@ -24,16 +24,19 @@ scenarios at 2 and 4 deg sensor noise, 75 steps over 20 s. Figures are mean MAE 
 
 * **Negative autocorrelations** would give negative weights. Those make the objective non-concave,
   and unbounded where a box touches 0. ``negative="clip"`` (default) uses ``max(rho, 0)``; ``"abs"``
-  uses ``|rho|``; ``"shift"`` uses ``(1 + rho) / 2``. All three keep every weight >= 0. The variants
-  table shows which one MAE prefers when the autocorrelation score is on. With the shipped weights
-  the choice has no effect.
+  uses ``|rho|``; ``"shift"`` uses ``(1 + rho) / 2``. All three keep every weight >= 0. Measured with
+  all three scores on (``w=(1,1,1)``), all / tv: clip 0.218 / 0.233, abs 0.220 / 0.222, shift
+  0.221 / 0.221. The differences are within noise overall; ``abs`` and ``shift`` trade the constant
+  cells for the drifting ones. With the shipped weights (``w_a=0``) the choice has no effect.
 * **Scaling.** The estimate does not change when all weights are scaled together, so only the
-  *relative* size of the three terms matters. Unscaled, the newest sample's ``R`` is ``1/eps``
-  against ``~1/(t - t_i)`` for the others, and it swamps ``A`` (in [0, 1]) and ``D`` (in units of
-  ``z``). ``normalise="sum"`` (default) divides each term by its window sum before mixing, so
-  ``w_a : w_r : w_d`` is each term's share of the total weight. ``"max"`` divides by the window
-  maximum. ``"none"`` is the paper's formula as written; with ``eps = 1e-3`` the newest sample then
-  carries almost all the weight.
+  *relative* size of the three terms matters. ``normalise="sum"`` (default) divides each term by its
+  window sum before mixing, so ``w_a : w_r : w_d`` is each term's share of the total weight.
+  ``"max"`` divides by the window maximum. ``"none"`` is the paper's formula as written. With
+  ``eps = 1e-3`` the raw ``R`` of the newest sample (``1/eps``) swamps everything else: all 0.282,
+  tv 0.375, against 0.218 / 0.233 sum-normalised. With ``eps = 2 s`` the raw terms happen to have
+  similar sizes, and raw does as well as normalised (0.212 / 0.227; max: 0.217 / 0.222). Sum
+  normalisation is shipped because it makes ``w_a : w_r : w_d`` mean the same thing whatever
+  ``eps`` and the units of ``z`` are.
 * **Why the weights must stay spread.** Once the box binds, the estimate moves by at most
   ``delta_max`` towards the weighted-MLE target each step. It therefore follows the target's
   *median* with a gain of about ``delta_max / sd(target)``. A target that a few samples dominate is
