@@ -365,6 +365,10 @@ def fuzz_socket(frames: list[tuple[str, bytes]], tally: Tally) -> int:
                     tally.messages += len(v.pump(0.0))
                 except Exception as exc:
                     tally.crash("Vehicle.pump(socket)", exc, data)
+        idle_since = time.monotonic()
+        while time.monotonic() - idle_since < 0.3:  # read the backlog before the sentinels go out
+            if link.recv_all(0.05):
+                idle_since = time.monotonic()
         sock.sendto(b"\x00" * 300, ("127.0.0.1", port))
         sock.sendto(sentinels(), ("127.0.0.1", port))
         got = 0

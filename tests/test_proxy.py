@@ -9,16 +9,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import queue
-import signal
 import subprocess
 import sys
-import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,69 +27,19 @@ from tvpomdp_hil.mav.link import Link, connect
 from tvpomdp_hil.proxy import Framer, build_config, new_channels
 from tvpomdp_hil.proxy.endpoints import open_endpoint
 from tvpomdp_hil.proxy.faults import parse_latency, parse_per_direction, parse_probability
+from tvpomdp_hil.proxy.testing import ProxyProcess
 
 ROOT = Path(__file__).resolve().parent.parent
 NVI = mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT
 PROXY = [sys.executable, "-m", "tvpomdp_hil.proxy"]
-"""The verb alone (the full CLI imports every verb; see test_cli_... for the console script)."""
+"""The verb alone (the full CLI imports every verb; test_cli_... runs the console script too)."""
 CONSOLE = Path(sys.executable).parent / "tvpomdp-hil"
 
 
 # ------------------------------------------------------------------ harness
-@dataclass
-class ProxyProc:
-    proc: subprocess.Popen[str]
-    listen: str
-    stats_path: Path
-    lines: list[str] = field(default_factory=list)
-
-    @property
-    def port(self) -> int:
-        return int(self.listen.rsplit(":", 1)[1])
-
-    def stop(self, timeout_s: float = 10.0) -> dict[str, Any]:
-        """SIGTERM, wait for a clean exit, return the final stats JSON."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        rc = self.proc.wait(timeout_s)
-        assert rc == 0, "\n".join(self.lines)
-        stats = json.loads(self.stats_path.read_text())
-        assert stats["running"] is False
-        return stats
-
-
-@contextmanager
 def proxy_process(tmp_path: Path, forward: str, *args: str, listen: str = "udpin:127.0.0.1:0",
-                  name: str = "stats.json") -> Iterator[ProxyProc]:
-    stats = tmp_path / name
-    cmd = [*PROXY, "--listen", listen, "--forward", forward,
-           "--duration", "120", "--stats-json", str(stats), *args]
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env)
-    lines: list[str] = []
-    ready: queue.Queue[str] = queue.Queue()
-
-    def reader() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line.rstrip("\n"))
-            if line.startswith(("proxy: ready", "tvpomdp-hil proxy: error")):
-                ready.put(line)
-        ready.put("")
-
-    threading.Thread(target=reader, daemon=True).start()
-    try:
-        try:
-            ready.get(timeout=20)
-        except queue.Empty:
-            raise AssertionError("proxy did not start:\n" + "\n".join(lines)) from None
-        listen_lines = [ln for ln in lines if ln.startswith("proxy: listen ")]
-        assert listen_lines, "\n".join(lines)
-        yield ProxyProc(proc, listen_lines[0].split(" ", 2)[2], stats, lines)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+                  name: str = "stats.json") -> ProxyProcess:
+    return ProxyProcess(forward, args, listen=listen, stats_json=tmp_path / name, max_duration_s=120)
 
 
 def sender(port: int, sysid: int = 1) -> Any:
@@ -237,6 +182,8 @@ def test_loss_per_direction_within_binomial_bound(tmp_path: Path, receiver: Link
         send = sender(px.port)
         try:
             tr = run_traffic(send, receiver, n, 0.0005)
+            live = json.loads(px.stats_path.read_text())  # rewritten every second while running
+            assert live["running"] is True and live["up"]["frames_in"] > 0
             # the other direction: receiver → proxy → sender, no loss configured there
             back = 0
             for i in range(200):

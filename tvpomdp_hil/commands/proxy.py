@@ -14,8 +14,12 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from typing import TYPE_CHECKING
 
 from tvpomdp_hil.errors import ConfigError
+
+if TYPE_CHECKING:
+    from tvpomdp_hil.proxy import ProxyOptions
 
 NAME = "proxy"
 HELP = "fault-injecting MAVLink proxy (loss, latency, duplicate, reorder, corrupt, outages; per direction)"
@@ -45,7 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--quiet", action="store_true", help="no stats table on exit")
 
 
-def options_from_args(args: argparse.Namespace):  # -> ProxyOptions
+def options_from_args(args: argparse.Namespace) -> ProxyOptions:
+    """Validate the flags into :class:`~tvpomdp_hil.proxy.ProxyOptions` (ConfigError names the flag)."""
     from tvpomdp_hil.proxy import ProxyOptions, build_config
 
     faults = build_config(loss=args.loss, latency=args.latency, duplicate=args.duplicate, reorder=args.reorder,
