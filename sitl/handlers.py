@@ -177,6 +177,8 @@ class MessageHandlers:
             if p[2] != 0:
                 return DENIED
             return ACCEPTED if ch.streams.set_interval(int(p[0]), p[1], self.sim.now_us) else DENIED
+        if cmd in (c["GET_MESSAGE_INTERVAL"], c["SET_MESSAGE_INTERVAL"], c["REQUEST_MESSAGE"]) and not 0 <= p[0] <= 65535:
+            return DENIED
         if cmd == c["GET_MESSAGE_INTERVAL"]:
             follow.append(mavlink.MAVLink_message_interval_message(int(p[0]), ch.streams.get_interval(int(p[0]))))
             return ACCEPTED
@@ -192,9 +194,11 @@ class MessageHandlers:
             follow.append(hp)
             return ACCEPTED
         if cmd == c["DO_REPOSITION"]:
-            if not (math.isfinite(p[4]) and math.isfinite(p[5])) or (p[4] == 0 and p[5] == 0):
+            if not _valid_latlon(p[4], p[5]) or (p[4] == 0 and p[5] == 0):
                 return FAILED
             n, e, _ = self.sim.frame.to_local(p[4], p[5])
+            if max(abs(n), abs(e)) > MAX_TARGET_M:
+                return FAILED
             return ap.reposition(n, e, p[0] if math.isfinite(p[0]) else 0.0, bool(int(p[1]) & 1))
         if cmd == c["DO_CHANGE_SPEED"]:
             return ap.change_speed(p[1])
@@ -211,9 +215,11 @@ class MessageHandlers:
                 e = self.sim.estimate()
                 ap.set_home((e.north_m, e.east_m))
             else:
-                if not (math.isfinite(p[4]) and math.isfinite(p[5])):
+                if not _valid_latlon(p[4], p[5]):
                     return FAILED
                 n, e2, _ = self.sim.frame.to_local(p[4], p[5])
+                if math.hypot(n, e2) > MAX_HOME_M:
+                    return FAILED
                 ap.set_home((n, e2))
             return ACCEPTED
         return UNSUPPORTED  # includes NAV_SET_YAW_SPEED (compiled out since 4.6) and REQUEST_PROTOCOL_VERSION
@@ -235,6 +241,8 @@ class MessageHandlers:
         elif mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             follow.append(t.heartbeat())
         elif mid == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            if not 0 <= p[1] <= 65535:
+                return DENIED
             follow.append(mavlink.MAVLink_message_interval_message(int(p[1]), ch.streams.get_interval(int(p[1]))))
         elif mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             follow.append(t.gps_raw_int())
@@ -268,7 +276,7 @@ class MessageHandlers:
             vn, ve = c * m.vx - s * m.vy, s * m.vx + c * m.vy
         else:
             return
-        if not _finite(north, east, vn, ve):
+        if not _finite(north, east, vn, ve) or max(abs(north), abs(east)) > MAX_TARGET_M:
             return
         ap.position_target("SET_POSITION_TARGET_LOCAL_NED", int(m.type_mask), north, east, vn, ve,
                            _finite_or(m.yaw, 0.0), _finite_or(m.yaw_rate, 0.0), vx_body=m.vx)
@@ -280,7 +288,11 @@ class MessageHandlers:
         north: float | None = None
         east: float | None = None
         if not (m.type_mask & 0b11) and (m.lat_int != 0 or m.lon_int != 0):
+            if not _valid_latlon(m.lat_int * 1e-7, m.lon_int * 1e-7):
+                return
             north, east, _ = self.sim.frame.to_local(m.lat_int * 1e-7, m.lon_int * 1e-7)
+            if max(abs(north), abs(east)) > MAX_TARGET_M:
+                return
         if not _finite(m.vx, m.vy):
             return
         self.sim.autopilot.position_target("SET_POSITION_TARGET_GLOBAL_INT", int(m.type_mask), north, east, m.vx,
@@ -292,21 +304,26 @@ class MessageHandlers:
         self.sim.autopilot.attitude_target(int(m.type_mask), yaw, _finite_or(m.body_yaw_rate, 0.0), float(m.thrust))
 
     def _guided_goto(self, item: Item) -> bool:
-        if not self.sim.autopilot.in_guided():
+        if not self.sim.autopilot.in_guided() or not _valid_latlon(item.x * 1e-7, item.y * 1e-7):
             return False
         n, e, _ = self.sim.frame.to_local(item.x * 1e-7, item.y * 1e-7)
+        if max(abs(n), abs(e)) > MAX_TARGET_M:
+            return False
         self.sim.autopilot.set_wp_target(n, e)
         return True
 
     def _home_item(self) -> Item:
         h = self.sim.autopilot.home_ne or (0.0, 0.0)
-        lat, lon, alt = self.sim.frame.to_geodetic(h[0], h[1], 0.0)
+        lat, lon, _ = self.sim.frame.to_geodetic(h[0], h[1], 0.0)
+        alt = self.sim.home_geo.alt_m
         return Item(0, NAV_WAYPOINT, 1, 0.0, 0.0, 0.0, 0.0, int(round(lat * 1e7)), int(round(lon * 1e7)), alt)
 
     def _mission_changed(self, items: list[Item]) -> None:
         wps = []
         for it in items:
-            if it.command == NAV_WAYPOINT and it.frame in (0, 3, 10, *GLOBAL_FRAMES_INT):
+            if it.command == NAV_WAYPOINT and it.frame in (0, 3, 10, *GLOBAL_FRAMES_INT) and _valid_latlon(
+                it.x * 1e-7, it.y * 1e-7
+            ):
                 n, e, _ = self.sim.frame.to_local(it.x * 1e-7, it.y * 1e-7)
                 wps.append((n, e))
         self.sim.autopilot.set_mission(wps)
@@ -374,6 +391,14 @@ def param_name_of(raw: object) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0]
+
+
+MAX_TARGET_M = 1_000_000.0  # local targets farther than this from the origin are refused
+MAX_HOME_M = 50_000.0  # a home this far from the EKF origin is refused
+
+
+def _valid_latlon(lat: float, lon: float) -> bool:
+    return math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0 and abs(lon) <= 180.0
 
 
 def _finite(*xs: float | None) -> bool:

@@ -106,6 +106,11 @@ class MissionProtocol:
         elif t == "MISSION_COUNT":
             self._start_upload(ch, src, mt, int(m.count), now_s)
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            try:
+                item_from_msg(m)
+            except (ValueError, OverflowError):  # NaN or infinite coordinates
+                self._ack(ch, src, mt, ACK_ERROR)
+                return True
             if int(m.current) == 2 and mt == MISSION:
                 ok = self.on_guided_goto(item_from_msg(m))
                 self._ack(ch, src, mt, ACK_ACCEPTED if ok else ACK_ERROR)

@@ -12,6 +12,7 @@ import heapq
 import math
 import selectors
 import signal
+import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -55,6 +56,7 @@ class Counters:
     bad_bytes: int = 0
     ignored: int = 0
     lockstep_frames: int = 0
+    unencodable: int = 0
 
 
 class SitlServer(MessageHandlers):
@@ -111,7 +113,13 @@ class SitlServer(MessageHandlers):
     def send(self, ch: Channel, msg: mavlink.MAVLink_message, bypass_faults: bool = False) -> None:
         if not ch.alive:
             return
-        frame = ch.encode(msg)
+        try:
+            frame = ch.encode(msg)
+        except (struct.error, OverflowError, ValueError, TypeError) as e:  # a value out of its field's range
+            self.counters.unencodable += 1
+            if self.counters.unencodable <= 5:
+                print(f"sitl: could not encode {msg.get_type()}: {e}", file=sys.stderr)
+            return
         now = self.sim.now_us
         copies = [(now, frame)] if bypass_faults else self.faults.outgoing(frame, now)
         for due, data in copies:

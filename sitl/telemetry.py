@@ -219,9 +219,9 @@ class Telemetry:
         h = s.autopilot.home_ne
         if h is None:
             return None
-        lat, lon, alt = s.frame.to_geodetic(h[0], h[1], 0.0)
+        lat, lon, _ = s.frame.to_geodetic(h[0], h[1], 0.0)
         return mavlink.MAVLink_home_position_message(
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), h[0], h[1], 0.0, NAN4,
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(s.home_geo.alt_m * 1000.0)), h[0], h[1], 0.0, NAN4,
             0.0, 0.0, 0.0, s.now_us,
         )
 
@@ -277,9 +277,9 @@ class Telemetry:
             tgt = (ap.target.north_m, ap.target.east_m)  # a boat in GUIDED always has its loiter point
         if ap.mode != Mode.GUIDED or tgt is None:
             return None
-        lat, lon, alt = s.frame.to_geodetic(tgt[0], tgt[1], 0.0)
+        lat, lon, _ = s.frame.to_geodetic(tgt[0], tgt[1], 0.0)
         return mavlink.MAVLink_position_target_global_int_message(
-            s.now_us // 1000, 0, 65016, int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0, 0, 0, 0, 0, 0, 0, 0
+            s.now_us // 1000, 0, 65016, int(round(lat * 1e7)), int(round(lon * 1e7)), s.home_geo.alt_m, 0, 0, 0, 0, 0, 0, 0, 0
         )
 
     # ------------------------------------------------------------------ ground truth (evaluation only)

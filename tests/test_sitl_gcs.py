@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import socket
 import time
 from collections.abc import Iterator
@@ -311,3 +312,76 @@ def test_sysid_flag_changes_the_vehicle_id_and_what_it_answers() -> None:
                 g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 31998, 1.0)
         finally:
             g.close()
+
+
+HANDLED = ["HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_READ", "PARAM_SET",
+           "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET", "MANUAL_CONTROL",
+           "RC_CHANNELS_OVERRIDE", "REQUEST_DATA_STREAM", "TIMESYNC", "FILE_TRANSFER_PROTOCOL", "MISSION_COUNT",
+           "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_REQUEST_LIST",
+           "MISSION_CLEAR_ALL", "MISSION_ACK", "MISSION_SET_CURRENT"]
+
+
+SPECIAL_FLOATS = [float("nan"), float("inf"), -float("inf"), 0.0, -1.0, 1e30, 3.0, 15.0]
+
+
+def _random_value(rng: random.Random, ftype: str, alen: int) -> object:
+    """A hostile value for one MAVLink field: NaN/inf/huge floats, boundary integers, odd strings."""
+    if ftype in ("float", "double"):
+        return rng.choice(SPECIAL_FLOATS) if rng.random() < 0.5 else rng.uniform(-1e4, 1e4)
+    if ftype == "char":
+        return b"WP_SPEED" if rng.random() < 0.5 else bytes(rng.randrange(32, 127) for _ in range(alen or 1))
+    bits = int("".join(c for c in ftype if c.isdigit()) or 8)
+    if ftype.startswith("u"):
+        return rng.choice([0, 1, 2, (1 << bits) - 1, rng.randrange(1 << bits)])
+    lo, hi = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+    return rng.choice([0, 1, -1, hi, lo, rng.randrange(lo, hi + 1)])
+
+
+def _random_message(rng: random.Random, name: str) -> mavlink.MAVLink_message:
+    cls = getattr(mavlink, f"MAVLink_{name.lower()}_message")
+    args: list[object] = []
+    for fname, ftype, alen in zip(cls.fieldnames, cls.fieldtypes, cls.array_lengths, strict=True):
+        if fname in ("target_system", "target_component"):
+            args.append(1)
+        elif fname == "command" and name.startswith("COMMAND"):
+            args.append(rng.choice([176, 400, 511, 510, 512, 520, 410, 192, 178, 20, 300, 224, 179, 213, 519, 31000]))
+        elif alen and ftype != "char":
+            args.append([_random_value(rng, ftype, alen) for _ in range(alen)])
+        else:
+            args.append(_random_value(rng, ftype, alen))
+    return cls(*args)
+
+
+@pytest.mark.timeout(90)
+def test_random_and_hostile_messages_never_stop_the_vehicle() -> None:
+    rng = random.Random(1234)
+    with SitlProcess(["--vehicle", "usv", "--speedup", "10", "--max-wall-s", "60"]) as s:
+        g = Gcs(s.tcp_url, speedup=10.0)
+        try:
+            g.wait_ready()
+            g.set_mode(15)
+            g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            sent = 0
+            for _ in range(1500):
+                name = rng.choice(HANDLED)
+                try:
+                    msg = _random_message(rng, name)
+                    g.m.mav.send(msg)
+                    sent += 1
+                except Exception:  # pymavlink itself refuses some values; those never reach the wire
+                    continue
+                if sent % 50 == 0:
+                    g.pump(0.001)
+            assert sent > 1000
+            g.m.mav.request_data_stream_send(1, 1, 0, 4, 1)  # the fuzz may have switched streams off
+            t_drain = time.monotonic()
+            while time.monotonic() - t_drain < 1.0:  # let the fuzz's own replies go by
+                g.pump(0.01)
+            g.fine_clock()
+            t0 = g.sim_s()
+            g.wait(lambda m: m.get_type() == "HEARTBEAT" and g.sim_s() > t0 + 2.0, 10)
+            assert s.proc is not None and s.proc.poll() is None
+            assert g.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED  # still answering
+        finally:
+            g.close()
+        assert not any("Traceback" in line for line in s.lines), "\n".join(s.lines[-20:])
