@@ -22,7 +22,7 @@ class LockstepClient:
         self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="ardupilotmega")
         self.frame = 0
 
-    def step(self, record: list[tuple]) -> int:
+    def step(self, record: list[tuple], types: tuple[str, ...] = RECORDED) -> int:
         """One frame: TIMESYNC request, then everything until its reply; returns the reply's tc1 (ns)."""
         self.frame += 1
         self.m.mav.timesync_send(0, self.frame)
@@ -35,7 +35,7 @@ class LockstepClient:
             if typ == "TIMESYNC" and msg.tc1 != 0:
                 assert msg.ts1 == self.frame
                 return int(msg.tc1)
-            if typ in RECORDED:
+            if typ in types:
                 d = msg.to_dict()
                 record.append((self.frame, typ, tuple(sorted(d.items()))))
         raise AssertionError("no TIMESYNC reply")
@@ -100,5 +100,29 @@ def test_lockstep_clock_survives_total_link_loss() -> None:
             for i in range(30):
                 assert c.step(rec) == (i + 1) * 100_000_000
             assert [r[1] for r in rec] == ["HEARTBEAT"]  # only the hello on the first packet
+        finally:
+            c.m.close()
+
+
+@pytest.mark.timeout(60)
+def test_lockstep_latency_and_duplication_are_in_simulated_time() -> None:
+    """--latency-ms 300 delays a command 3 frames on its way in and its ACK 3 frames on its way out;
+    --dup 100 sends every frame twice (pymavlink shows both: it does not drop repeated sequence numbers)."""
+    with SitlProcess(["--vehicle", "turtlebot", "--lockstep", "--latency-ms", "300", "--dup", "100",
+                      "--max-wall-s", "30"]) as s:
+        c = LockstepClient(s.tcp_url)
+        try:
+            rec: list[tuple] = []
+            for _ in range(30):
+                c.step(rec)
+            c.m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+            acks_at = []
+            for _ in range(10):
+                got: list[tuple] = []
+                c.step(got, types=("COMMAND_ACK",))
+                acks_at += [c.frame for _ in got]
+            hb = [r for r in rec if r[1] == "HEARTBEAT"]
+            assert len(hb) >= 4 and len(hb) % 2 == 1  # the hello, then every heartbeat twice
+            assert acks_at == [36, 36], acks_at
         finally:
             c.m.close()
