@@ -400,9 +400,10 @@ def sitl_alive(url: str, timeout_s: float = 10.0) -> int:
         gcs.close()
 
 
-KNOWN_SITL_CRASHERS = {179: "DO_SET_HOME with a latitude/longitude out of range kills the SITL (struct.error "
-                              "packing HOME_POSITION)"}
-"""Commands that crash the SITL today (reported to its owner); ``--skip-known`` leaves them out."""
+KNOWN_SITL_CRASHERS: dict[int, str] = {}
+"""Commands (COMMAND_LONG/INT ids) known to crash the SITL and not fixed yet; ``--skip-known``
+leaves them out so the rest of the corpus still runs. The first one found (179 DO_SET_HOME at an
+out-of-range latitude: struct.error packing HOME_POSITION) has been fixed in sitl/handlers.py."""
 
 
 def known_sitl_crasher(frame: bytes) -> bool:

@@ -114,15 +114,14 @@ def test_arbitrary_chunks_never_raise(chunks: list[bytes]) -> None:
 def test_sitl_survives_fuzz_and_keeps_answering() -> None:
     frames = list(fz.Corpus(np.random.default_rng(7)).frames(8000))
     tally = fz.Tally()
-    alive, deaths = fz.fuzz_sitl(frames, tally, skip_known=True)
+    alive, deaths = fz.fuzz_sitl(frames, tally)
     assert deaths == [] and tally.crashes == 0
     assert alive == 3
 
 
-@pytest.mark.xfail(reason="SITL bug: COMMAND_LONG DO_SET_HOME (179) with latitude 1000 deg kills the SITL "
-                          "(struct.error packing HOME_POSITION); it should answer MAV_RESULT_DENIED", strict=True)
 @pytest.mark.timeout(60)
 def test_sitl_survives_out_of_range_set_home() -> None:
+    """Regression: DO_SET_HOME at latitude 1000 deg once killed the SITL (struct.error packing HOME_POSITION)."""
     from sitl.testing import SitlProcess
     from tvpomdp_hil.mav.dialect import mavutil
 
