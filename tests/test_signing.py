@@ -240,3 +240,241 @@ def test_signature_trailer_layout() -> None:
     ts = int.from_bytes(frame[-12:-6], "little")
     assert (link_id, ts) == (5, 123456789)
     assert frame[-6:] == hashlib.sha256(KEY + frame[:-6]).digest()[:6]
+
+
+# ------------------------------------------------------------------ the SITL with a key (black box)
+def _sitl_signing_flag() -> bool:
+    import subprocess
+    import sys
+
+    try:
+        r = subprocess.run([sys.executable, "-m", "sitl", "--help"], capture_output=True, text=True, timeout=60,
+                           cwd=Path(__file__).resolve().parent.parent)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return "--signing-key" in r.stdout
+
+
+needs_sitl_signing = pytest.mark.skipif(not _sitl_signing_flag(), reason="python -m sitl has no --signing-key yet")
+
+
+class RawGcs:
+    """A GCS on a raw UDP socket (fixed address = one SITL channel) with its own signing packer."""
+
+    def __init__(self, port: int, key: bytes | None, *, sysid: int = 255, link_id: int = 0) -> None:
+        self.sysid = sysid
+        self.addr = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.packer = new_parser(sysid, 190)
+        if key is not None:
+            s = self.packer.signing
+            s.secret_key, s.sign_outgoing, s.link_id, s.timestamp = key, True, link_id, signing_timestamp()
+        self.rx = offline_link()
+        self.frames_in: list[bytes] = []
+        self.rx.add_tap(lambda f: self.frames_in.append(f.data))
+
+    def send(self, msg: Any) -> bytes:
+        frame = bytes(msg.pack(self.packer))
+        self.packer.seq = (self.packer.seq + 1) % 256
+        self.send_raw(frame)
+        return frame
+
+    def send_raw(self, frame: bytes) -> None:
+        self.sock.sendto(frame, self.addr)
+
+    def request(self, token: int) -> bytes:
+        """REQUEST_MESSAGE(AUTOPILOT_VERSION) with param7 = token: each accepted one gets an ACK."""
+        return self.send(mavlink.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, token))
+
+    def acks(self, seconds: float = 1.5) -> int:
+        """ACKs of REQUEST_MESSAGE addressed to our sysid (a UDP link answers every client it knows)."""
+        n = 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            n += sum(1 for m in self.rx.feed(data)
+                     if m.get_type() == "COMMAND_ACK" and m.command == 512 and m.target_system == self.sysid)
+        return n
+
+    def hello(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture(scope="module")
+def signed_sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    from sitl.testing import SitlProcess
+
+    key_file = write_key_file(tmp_path_factory.mktemp("key") / "sitl.key", KEY)
+    with SitlProcess(["--vehicle", "usv", "--speedup", "1", "--max-wall-s", "150", "--signing-key", str(key_file),
+                      "--link", "tcpin:127.0.0.1:0", "--link", "udpin:127.0.0.1:0", "--link", "udpin:127.0.0.1:0"]) as s:
+        yield s
+
+
+def _udp_port(sitl: Any, n: int = 0) -> int:
+    """Port of the n-th udpin link (links 2 and 3 of the SITL: ArduPilot's SERIAL1/SERIAL2)."""
+    return int([u for u in sitl.links if u.startswith("udpin:")][n].rsplit(":", 1)[1])
+
+
+@needs_sitl_signing
+@pytest.mark.timeout(120)
+def test_sitl_signed_accepted_unsigned_wrong_v1_replayed_rejected(signed_sitl: Any) -> None:
+    port = _udp_port(signed_sitl)
+    good, unsigned, wrong = RawGcs(port, KEY), RawGcs(port, None, sysid=254), RawGcs(port, OTHER, sysid=253)
+    try:
+        for g in (good, unsigned, wrong):
+            g.hello()
+        first = good.request(1)
+        assert good.acks() == 1  # signed: accepted
+        assert good.frames_in and all(f[0] == 0xFD and f[2] & 0x01 for f in good.frames_in)  # and it signs
+        unsigned.request(2)
+        assert unsigned.acks() == 0  # unsigned on a non-zero channel: dropped
+        wrong.request(3)
+        assert wrong.acks() == 0  # wrong key: dropped
+        v1 = bytes(mavlink.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 4)
+                   .pack(new_parser(252, 190), force_mavlink1=True))
+        unsigned.send_raw(v1)
+        assert unsigned.acks() == 0  # MAVLink 1 cannot be signed
+        good.send_raw(first)
+        assert good.acks() == 0  # replayed on the same channel: dropped
+        good.request(5)
+        assert good.acks() == 1  # and the genuine sender carries on
+    finally:
+        for g in (good, unsigned, wrong):
+            g.close()
+
+
+@needs_sitl_signing
+@pytest.mark.timeout(60)
+def test_sitl_channel_zero_accepts_unsigned_like_ardupilot_usb(signed_sitl: Any) -> None:
+    from tvpomdp_hil.mav import codec
+
+    link = connect(signed_sitl.tcp_url, source_system=250)  # the first --link = SERIAL0, no key
+    try:
+        link.send(codec.gcs_heartbeat())
+        link.send(mavlink.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 6))
+        end = time.monotonic() + 3.0
+        acks = 0
+        while time.monotonic() < end and not acks:
+            acks += sum(1 for m in link.recv_all(0.05) if m.get_type() == "COMMAND_ACK" and m.command == 512)
+        assert acks == 1
+    finally:
+        link.close()
+
+
+@needs_sitl_signing
+@pytest.mark.xfail(reason="SITL: each link has its own pymavlink parser and replay table; ArduPilot keeps one "
+                          "signing_streams table for all channels, so a frame replayed into another link is refused",
+                   strict=True)
+@pytest.mark.timeout(60)
+def test_sitl_refuses_replay_from_another_link(signed_sitl: Any) -> None:
+    good, other = RawGcs(_udp_port(signed_sitl, 0), KEY), RawGcs(_udp_port(signed_sitl, 1), None)
+    try:
+        good.hello()
+        other.hello()
+        frame = good.request(7)
+        assert good.acks() == 1
+        other.acks(0.3)  # nothing stale in the socket
+        other.send_raw(frame)  # the same signed bytes into another link (ArduPilot: one replay table)
+        assert other.acks() == 0
+    finally:
+        good.close()
+        other.close()
+
+
+@needs_sitl_signing
+@pytest.mark.xfail(reason="SITL uses pymavlink's check_signature, which records a stream's timestamp before "
+                          "verifying the signature: one forged frame blocks the genuine GCS (fix: "
+                          "tvpomdp_hil.signing.harden_replay_window on each channel's parser)", strict=True)
+@pytest.mark.timeout(60)
+def test_sitl_forged_frame_does_not_block_the_genuine_gcs(signed_sitl: Any) -> None:
+    port = _udp_port(signed_sitl)
+    good = RawGcs(port, KEY, link_id=9)
+    try:
+        good.hello()
+        assert good.acks(0.3) == 0
+        forged = _signed_frame(OTHER, signing_timestamp() + 10**10, sysid=255, link_id=9, value=1)
+        good.send_raw(forged)  # a stranger's frame claiming our stream, far in the future
+        good.request(8)
+        assert good.acks() == 1
+    finally:
+        good.close()
+
+
+@needs_sitl_signing
+@pytest.mark.timeout(120)
+def test_signed_controller_flies_the_signed_sitl(signed_sitl: Any) -> None:
+    from tvpomdp_hil.errors import CommandRefused
+    from tvpomdp_hil.mav import Fix, Setpoint, Vehicle
+
+    link = connect(signed_sitl.url("udpin"), signing_key=KEY, signing_link_id=2)
+    unsigned_in: list[int] = []
+    link.add_tap(lambda f: unsigned_in.append(f.msg_id) if f.direction == "in" and not f.data[2] & 0x01 else None)
+    v = Vehicle(link)
+    try:
+        v.wait_heartbeat(10)
+        v.wait_gps_fix(3, 30)
+        v.set_mode("GUIDED")
+        for _ in range(60):
+            try:
+                v.arm()
+                break
+            except CommandRefused:
+                v.pump(0.25)
+        assert v.armed
+        v.start_guided(Setpoint(0.0, 1.5))
+        speeds: list[float] = []
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            speeds += [r.item.ground_speed_mps or 0.0 for r in v.pump(0.05) if isinstance(r.item, Fix)]
+        assert v.can_command and max(speeds) > 0.5
+        assert v.hold().mode == "HOLD"
+        v.disarm(force=True)
+        assert unsigned_in == [] and link.stats.bad_frames == 0
+        assert signing_counters(link).good > 20
+    finally:
+        link.close()
+
+
+def _key_cases(tmp: Path) -> dict[str, str]:
+    raw = tmp / "raw.key"
+    raw.write_bytes(bytes(range(100, 132)))
+    hexf = tmp / "hex.key"
+    hexf.write_text(KEY.hex() + "\n")
+    phrase = tmp / "phrase.txt"
+    phrase.write_text("correct horse battery staple\n")
+    text32 = tmp / "text32.txt"
+    text32.write_text("b" * 31 + "\n")
+    empty = tmp / "empty.key"
+    empty.write_bytes(b"")
+    return {"raw": str(raw), "hex": str(hexf), "phrase": str(phrase), "literal": "correct horse battery staple",
+            "prefix": "passphrase:./x", "text32": str(text32), "empty": str(empty)}
+
+
+@pytest.mark.parametrize("case", [
+    "raw", "hex", "phrase", "literal", "prefix",
+    pytest.param("text32", marks=pytest.mark.xfail(strict=True, reason="sitl.signing.load_key reads a 32-byte "
+                                                    "text file ending in a newline as a raw key; the controller as a "
+                                                    "passphrase (the SITL could call tvpomdp_hil.signing.load_signing_key)")),
+    pytest.param("empty", marks=pytest.mark.xfail(strict=True, reason="sitl.signing.load_key turns an empty key file "
+                                                   "into sha256(''); the controller refuses it (ConfigError)")),
+])
+def test_sitl_and_controller_read_a_key_alike(tmp_path: Path, case: str) -> None:
+    sitl_signing = pytest.importorskip("sitl.signing")
+    arg = _key_cases(tmp_path)[case]
+    try:
+        mine: bytes | None = load_signing_key(arg).key
+    except ConfigError:
+        mine = None
+    try:
+        theirs: bytes | None = sitl_signing.load_key(arg)
+    except ConfigError:
+        theirs = None
+    assert mine == theirs
