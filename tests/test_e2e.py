@@ -168,3 +168,27 @@ def test_bad_fixes_from_the_sitl_are_rejected_and_counted(tmp_path: Path, kind: 
     assert s["fixes_rejected"] == len(rejected) > 0
     assert any(expected in r for r in reasons), reasons
     assert s["fixes"] + s["fixes_rejected"] >= 400
+
+
+def test_sigterm_stops_cleanly_in_hold_with_a_closed_log(tmp_path: Path) -> None:
+    log = tmp_path / "term.mcap"
+    with SitlProcess(["--scenario", "usv-s2", "--lockstep", "--link", "tcpin:127.0.0.1:0",
+                      "--link", "tcpin:127.0.0.1:0"]) as sitl:
+        watcher = Gcs("tcp:" + sitl.links[1].split(":", 1)[1], sysid=250)
+        p = _run_cli_against(sitl, "--duration", "600", log=log)
+        try:
+            watcher.heartbeat(lambda m: m.custom_mode == 15 and m.base_mode & 128, timeout=60)
+            time.sleep(1.0)
+            p.send_signal(signal.SIGTERM)
+            out, err = p.communicate(timeout=60)
+            hold = watcher.heartbeat(lambda m: m.custom_mode == 4, timeout=20)
+        finally:
+            watcher.close()
+            if p.poll() is None:
+                p.kill()
+    assert p.returncode == 0, err[-2000:]
+    assert hold.custom_mode == 4  # left in HOLD
+    s = json.loads(out.strip().splitlines()[-1])
+    assert "interrupted" in s["end_reason"]
+    r = cli("replay", str(log), "--json")
+    assert r["truncated"] is False and r["matches_logged_summary"] is True
