@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tvpomdp_hil.errors import ConfigError, LinkError
 from tvpomdp_hil.mav.dialect import mavlink, mavutil
@@ -136,6 +138,21 @@ def test_framer_rejects_bad_crc_as_junk_and_keeps_unknown_ids() -> None:
     frames = [u for u in units if u.is_frame]
     assert [u.msg_id for u in frames] == [60000, NVI]
     assert b"".join(u.data for u in units) == bytes(bad) + bytes(unknown) + good
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=300), max_size=10), st.booleans())
+def test_framer_preserves_every_byte(chunks: list[bytes], datagrams: bool) -> None:
+    """Whatever arrives, and however it is split, the framer gives back exactly those bytes in order."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    chunks = [c + bytes(numbered(k).pack(mav)) if k % 2 else c for k, c in enumerate(chunks)]
+    f = Framer()
+    units = [u for c in chunks for u in f.push(c, final=datagrams)] + f.flush()
+    assert b"".join(u.data for u in units) == b"".join(chunks)
+    assert f.pending == 0
+    assert sum(len(u.data) for u in units if not u.is_frame) == f.junk_bytes
+    if datagrams:  # a datagram never hides a good frame behind junk
+        assert sum(u.is_frame and u.msg_id == NVI for u in units) >= len(chunks) // 2
 
 
 def test_flag_syntax() -> None:
@@ -361,6 +378,39 @@ def test_cli_errors_are_one_line_and_duration_stops_it(tmp_path: Path) -> None:
     assert "proxy: listen udpin:127.0.0.1:" in r.stdout  # empty host binds loopback
     assert "frames_in" in r.stdout
     assert json.loads(stats.read_text())["running"] is False
+
+
+def test_fuzz_corpus_through_faulty_proxy(tmp_path: Path, receiver: Link) -> None:
+    """Garbage and mutated frames through the proxy: it survives, preserves bytes, counts consistently."""
+    import importlib.util
+    import socket
+
+    spec = importlib.util.spec_from_file_location("fuzz_mavlink", ROOT / "bench" / "fuzz_mavlink.py")
+    assert spec is not None and spec.loader is not None
+    fz = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("fuzz_mavlink", fz)
+    spec.loader.exec_module(fz)
+    frames = [d for _, d in fz.Corpus(np.random.default_rng(5)).frames(3000)]
+    with proxy_process(tmp_path, fwd(receiver), "--loss", "0.1", "--duplicate", "0.05", "--reorder", "0.05",
+                       "--corrupt", "1e-4", "--seed", "2") as px:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for k, d in enumerate(frames):
+                sock.sendto(d, ("127.0.0.1", px.port))
+                if k % 8 == 7:
+                    receiver.recv_all(0.001)
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                receiver.recv_all(0.05)
+        finally:
+            sock.close()
+        stats = px.stop()
+    up = stats["up"]
+    assert up["bytes_in"] == sum(map(len, frames))
+    check_identity(up)
+    assert up["frames_in"] > 1000 and up["junk_bytes_in"] > 0
+    assert up["junk_bytes_out"] == up["junk_bytes_in"]  # junk is forwarded untouched
+    assert receiver.stats.frames_in > 0 and receiver.stats.bad_frames > 0
 
 
 # ------------------------------------------------------------------ against the bundled SITL
