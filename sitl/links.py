@@ -264,8 +264,7 @@ class UdpEndpoint(Endpoint):
         s.setblocking(False)
         self.peers: list[tuple[str, int]] = []
         try:
-            if spec.kind == "udpin":
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if spec.kind == "udpin":  # no SO_REUSEADDR: on Linux two UDP sockets could share the port
                 s.bind((spec.host, spec.port))
                 self.bound = s.getsockname()[:2]
             else:
