@@ -1,0 +1,118 @@
+"""Figures of a sweep, from the series each run carries (see :mod:`.worker`).
+
+Per scenario: ``<scenario>-estimate.png`` (the paper's Fig. 5 kind: ``T̂_t`` against ``T_t``, per
+planner the mean over seeds with a ±1 s.d. band) and ``<scenario>-trajectories.png`` (Fig. 3/4
+kind: each planner's true track for the first seed that completed, over the mission). Per
+(scenario, planner), that seed's run is also drawn by :func:`~tvpomdp_hil.replay.plot_replay`
+as ``runs/<run_id>.png``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..missions import Mission
+from ..replay import ReplaySeries, plot_replay
+from ..scenarios import load_scenario
+from .spec import PLANNER_LABELS
+
+COLORS = {"mpse": "tab:red", "dt-pomdp": "tab:blue", "ta-despot": "tab:green", "ta-pbvi": "tab:orange"}
+
+
+def _series(row: dict[str, Any]) -> ReplaySeries:
+    s = dict(row["series"])
+    s["truth_xy"] = [tuple(p) for p in s.get("truth_xy", [])]
+    s["track_xy"] = [tuple(p) for p in s.get("track_xy", [])]
+    return ReplaySeries(**s)
+
+
+def _draw_mission(ax: Any, mission: Mission) -> None:
+    wp = mission.waypoints
+    ax.plot(wp[:, 0], wp[:, 1], "k.-", lw=0.6, ms=3, label="waypoints")
+    ax.plot(*wp[-1], "b*", ms=12, label="goal")
+    if mission.corridor_centerline is not None:
+        c = mission.corridor_centerline
+        d = np.gradient(c, axis=0)
+        nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
+        for sgn in (-1, 1):
+            edge = c + sgn * mission.corridor_half_width_m * nrm
+            ax.plot(edge[:, 0], edge[:, 1], "c-", lw=1.2)
+
+
+def _on_grid(runs: list[ReplaySeries]) -> tuple[np.ndarray, np.ndarray]:
+    """Every run's ``T̂_t`` on the first run's decision times (held past a run's end: NaN)."""
+    grid = np.asarray(runs[0].t, dtype=float)
+    vals = []
+    for s in runs:
+        t = np.asarray(s.t, dtype=float)
+        y = np.interp(grid, t, np.asarray(s.T_hat, dtype=float)) if t.size else np.full(grid.shape, np.nan)
+        y[grid > (t[-1] if t.size else -np.inf) + 1e-9] = np.nan
+        vals.append(y)
+    return grid, np.array(vals)
+
+
+def plot_scenario(rows: list[dict[str, Any]], scenario: str, source: str, planners: list[str], out_dir: Path) -> list[Path]:
+    """The two comparison figures of one scenario and the per-planner run figures; the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mission = load_scenario(source).mission
+    ok = {p: sorted((r for r in rows if r["scenario"] == scenario and r["planner"] == p and r["status"] == "ok"
+                     and r.get("series")), key=lambda r: r["seed"]) for p in planners}
+    ok = {p: rs for p, rs in ok.items() if rs}
+    if not ok:
+        return []
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    first = _series(next(iter(ok.values()))[0])
+    truth = np.array([np.nan if v is None else v for v in first.T_true], dtype=float)
+    ax.plot(first.t, truth, "k-", lw=2.2, label="true $T_t$")
+    for p, rs in ok.items():
+        grid, vals = _on_grid([_series(r) for r in rs])
+        with np.errstate(invalid="ignore"):
+            mean = np.nanmean(vals, axis=0)
+            sd = np.nanstd(vals, axis=0) if len(rs) > 1 else np.zeros_like(mean)
+        c = COLORS.get(p)
+        ax.plot(grid, mean, "-", color=c, lw=1.4, label=rf"$\hat T_t$ {PLANNER_LABELS.get(p, p)} (n={len(rs)})")
+        ax.fill_between(grid, mean - sd, mean + sd, color=c, alpha=0.18, lw=0)
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("mission time (s)")
+    ax.set_ylabel("transition probability")
+    ax.set_title(f"{scenario}: estimate against truth (mean over seeds, ±1 s.d.)")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    written.append(out_dir / f"{scenario}-estimate.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    _draw_mission(ax, mission)
+    for p, rs in ok.items():
+        s = _series(rs[0])
+        xy = np.array(s.truth_xy or s.track_xy, dtype=float).reshape(-1, 2)
+        if xy.size:
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=COLORS.get(p), lw=1.2,
+                    label=f"{PLANNER_LABELS.get(p, p)} (seed {rs[0]['seed']}: {rs[0].get('waypoints_reached')} wp, "
+                          f"cost {rs[0].get('cost')})")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{scenario}: true tracks")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    written.append(out_dir / f"{scenario}-trajectories.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    for rs in ok.values():
+        r = rs[0]
+        written.append(plot_replay(_series(r), mission, out_dir / "runs" / f"{r['run_id']}.png",
+                                   title=f"{r['run_id']}: {r['end_reason']}"))
+    return written

@@ -1,0 +1,183 @@
+"""Results files (CSV, JSON: one row per run) and the Markdown tables in the paper's layout.
+
+A cell is the mean over the seeds that completed, ± the half-width of the 95 % t-interval
+(``t_{0.975, n−1} · s / √n``; "± n/a" for a single seed), with the paper's value in parentheses.
+Failed runs are excluded from the cells and listed below the tables; a cell with fewer runs than
+seeds says ``n=k``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from .spec import PAPER, PLANNER_LABELS, PLANNERS, TABLES, TASK_METRIC
+
+SUMMARY_COLUMNS = (
+    "mae", "waypoints_reached", "waypoints_total", "goal_reached", "cost", "reward", "unsafe_steps", "scored_on",
+    "decisions", "decision_latency_ms_p50", "decision_latency_ms_p99", "fixes", "fixes_rejected", "duration_s",
+    "truncated",
+)
+COLUMNS = (
+    "run_id", "table", "scenario", "vehicle", "planner", "estimator", "seed", "status", "end_reason", "error",
+    *SUMMARY_COLUMNS, "replay_matches", "duration_limit_s", "wall_limit_s", "wall_s", "log", "planner_options",
+    "scenario_source",
+)
+"""The results columns, in order (CSV header; every JSON row has exactly these keys)."""
+
+METRIC_COLUMNS = tuple(c for c in SUMMARY_COLUMNS if not c.startswith("decision_latency")) + ("end_reason", "status")
+"""The columns a lockstep run reproduces exactly (everything but wall-clock figures)."""
+
+TABLE_TITLES = {
+    "usv": "Table I — USV (simulated marine): MAE of T̂_t / waypoints followed",
+    "rover": "Table II — rover: MAE of T̂_t / cost incurred",
+}
+
+
+def order_key(row: dict[str, Any], scenario_order: list[str], planner_order: list[str]) -> tuple[Any, ...]:
+    sc = row["scenario"]
+    pl = row["planner"]
+    return (scenario_order.index(sc) if sc in scenario_order else len(scenario_order), sc,
+            planner_order.index(pl) if pl in planner_order else len(planner_order), pl, row["seed"])
+
+
+def clean_row(row: dict[str, Any]) -> dict[str, Any]:
+    """Exactly :data:`COLUMNS`, in order (missing ones ``None``)."""
+    return {c: row.get(c) for c in COLUMNS}
+
+
+def write_results(rows: list[dict[str, Any]], out_dir: Path, meta: dict[str, Any]) -> tuple[Path, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    clean = [clean_row(r) for r in rows]
+    csv_path = out_dir / "results.csv"
+    with csv_path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(COLUMNS))
+        w.writeheader()
+        for r in clean:
+            w.writerow({k: "" if v is None else v for k, v in r.items()})
+    json_path = out_dir / "results.json"
+    json_path.write_text(json.dumps({"experiment": meta, "columns": list(COLUMNS), "runs": clean}, indent=1,
+                                    default=str) + "\n", encoding="utf-8")
+    return csv_path, json_path
+
+
+# ------------------------------------------------------------------ statistics
+
+
+def mean_ci(values: Iterable[float | None], confidence: float = 0.95) -> tuple[float, float | None, int]:
+    """Mean, 95 % t-interval half-width (``None`` for n < 2) and n, over the finite values."""
+    v = np.array([float(x) for x in values if x is not None and math.isfinite(float(x))], dtype=float)
+    n = int(v.size)
+    if n == 0:
+        return math.nan, None, 0
+    if n == 1:
+        return float(v[0]), None, 1
+    half = float(stats.t.ppf(0.5 + confidence / 2.0, n - 1) * v.std(ddof=1) / math.sqrt(n))
+    return float(v.mean()), half, n
+
+
+def format_cell(values: list[Any], digits: int, seeds: int, paper: float | None, paper_digits: int) -> str:
+    """``mean ± half (paper)``; ``[n=k]`` when fewer than ``seeds`` runs count; ``—`` when none does."""
+    mean, half, n = mean_ci(values)
+    paper_s = f" ({paper:.{paper_digits}f})" if paper is not None else ""
+    if n == 0:
+        return "—" + paper_s
+    body = f"{mean:.{digits}f} ± " + (f"{half:.{digits}f}" if half is not None else "n/a")
+    if n < seeds:
+        body += f" [n={n}]"
+    return body + paper_s
+
+
+def _ok(rows: list[dict[str, Any]], scenario: str, planner: str) -> list[dict[str, Any]]:
+    return [r for r in rows if r["scenario"] == scenario and r["planner"] == planner and r["status"] == "ok"]
+
+
+def section_table(rows: list[dict[str, Any]], scenarios: list[tuple[str, str]], planners: list[str], kind: str,
+                  seeds: int, with_paper: bool) -> list[str]:
+    """One Markdown table: a row per planner, MAE and task metric per scenario (``(name, header)`` pairs)."""
+    metric, metric_name = TASK_METRIC[kind]
+    head = ["Algorithm"]
+    for _, label in scenarios:
+        head += [f"{label} MAE", f"{label} {metric_name}"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for p in planners:
+        cells = [PLANNER_LABELS.get(p, p)]
+        for sc, _ in scenarios:
+            ok = _ok(rows, sc, p)
+            paper = PAPER.get((sc, p)) if with_paper else None
+            cells.append(format_cell([r["mae"] for r in ok], 3, seeds, paper[0] if paper else None, 3))
+            cells.append(format_cell([r[metric] for r in ok], 1, seeds, paper[1] if paper else None, 0))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def latency_table(rows: list[dict[str, Any]], planners: list[str], scenarios: list[str]) -> list[str]:
+    lines = ["| Scenario | Algorithm | decisions | latency p50 (ms) | latency p99 (ms) | wall per run (s) | runs ok |",
+             "|---|---|---|---|---|---|---|"]
+    for sc in scenarios:
+        for p in planners:
+            all_runs = [r for r in rows if r["scenario"] == sc and r["planner"] == p]
+            if not all_runs:
+                continue
+            ok = [r for r in all_runs if r["status"] == "ok"]
+
+            def m(key: str, rs: list[dict[str, Any]] = ok) -> str:
+                mean, _, n = mean_ci(r.get(key) for r in rs)
+                return f"{mean:.1f}" if n else "—"
+
+            lines.append(f"| {sc} | {PLANNER_LABELS.get(p, p)} | {m('decisions')} | {m('decision_latency_ms_p50')} | "
+                         f"{m('decision_latency_ms_p99')} | {m('wall_s', all_runs)} | {len(ok)}/{len(all_runs)} |")
+    return lines
+
+
+def markdown_report(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    """The whole report: Tables I and II (those that ran), user sections, latency, failures."""
+    planners_run: list[str] = list(meta["planners"])
+    seeds = len(meta["seeds"])
+    scenarios_run = [s["name"] for s in meta["scenarios"]]
+    out = ["# tvpomdp-hil experiment", "",
+           f"{len(rows)} runs: scenarios {', '.join(scenarios_run)}; planners {', '.join(planners_run)}; "
+           f"seeds {meta['seeds'][0]}..{meta['seeds'][-1]} ({seeds}); "
+           f"{'mission time limit ' + format(meta['duration_s'], 'g') + ' s' if meta.get('duration_s') else 'full-length missions'}; "
+           f"lockstep SITL over MAVLink.", "",
+           "Cells: mean ± 95 % CI half-width (t-interval over seeds); the paper's value in parentheses.", ""]
+    if meta.get("interrupted"):
+        out += [f"**Interrupted**: {len(rows)} of {meta.get('planned_runs')} runs completed.", ""]
+    timed = sorted(p for p, o in (meta.get("planner_options") or {}).items() if o.get("time_budget_s") is not None)
+    if timed:
+        out += [f"Note: {', '.join(timed)} ran on a wall-time budget (time_budget_s): their figures depend on "
+                "the machine and its load, unlike the rest of the table.", ""]
+    if meta.get("skipped"):
+        out += ["Skipped (not available in this build): "
+                + "; ".join(f"{k} ({v})" for k, v in meta["skipped"].items()), ""]
+    table_planners = list(PLANNERS) + [p for p in planners_run if p not in PLANNERS]
+    for table, names in TABLES.items():
+        present = [n for n in names if n in scenarios_run]
+        if not present:
+            continue
+        cols = [(n, "S" + n.rsplit("-s", 1)[-1]) for n in present]
+        out += [f"## {TABLE_TITLES[table]}", ""]
+        out += section_table(rows, cols, table_planners, table, seeds, with_paper=True)
+        out += [""]
+    for s in meta["scenarios"]:
+        if s["table"] != "user":
+            continue
+        out += [f"## {s['name']} (user scenario, {s['source']}): MAE of T̂_t / {TASK_METRIC[s['kind']][1]}", ""]
+        out += section_table(rows, [(s["name"], s["name"])], planners_run, s["kind"], seeds, with_paper=False)
+        out += [""]
+    out += ["## Decision latency and wall time per run", ""]
+    out += latency_table(rows, planners_run, scenarios_run)
+    out += [""]
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        out += [f"## Failed runs ({len(failed)})", ""]
+        out += [f"- `{r['run_id']}`: {r['error']}" for r in failed]
+        out += [""]
+    return "\n".join(out)
