@@ -41,7 +41,8 @@ RADIO_STATUS.
 Ground truth (evaluation only — a controller must not estimate from these)
 -------------------------------------------------------------------------
 - SIMSTATE: true lat/lng (degE7), true yaw; 1 Hz default (EXTRA1 group), rate settable.
-- NAMED_VALUE_FLOAT ``TRUE_T``: the true T_t of the current disturbance period;
+- NAMED_VALUE_FLOAT ``TRUE_T``: the true T_t of the current disturbance period, i.e. T at the
+  period's start, the probability that period was drawn with;
   ``TRUE_DEV``: that period's course deviation θ in degrees (0.0 when nominal; positive = ground
   track rotated clockwise from the heading); ``TRUE_PER``: the period index (-1 before arming);
   ``MISSION_T``: seconds since the first arming (-1 before). All four go out at 1 Hz (EXT_STAT
