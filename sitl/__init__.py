@@ -23,7 +23,8 @@ GPS_RAW_INT which goes out with every fix (SIM_GPS1_HZ, 10 Hz by default; ArduPi
 1 Hz — request an interval if you depend on either).
 
 Boot takes 5 simulated seconds: INITIALISING until 1 s, GPS fix at 2 s, EKF origin and home at 3 s,
-pre-arm checks pass from 5 s ("EKF3 IMU0 is using GPS").
+pre-arm checks pass from 5 s ("EKF3 IMU0 is using GPS"). ``--boot ardupilot`` replays the real SITL's
+recorded timeline instead (fix at 10 s, origin at 19.9 s, armable at 42.1 s).
 
 Sensors and estimate: GPS_RAW_INT is the raw fix, the true position plus N(0, σ²) per axis per fix
 (σ = SIM_GPS1_HSIGMA, from the scenario, 1.5 m), fix_type 6, 10 satellites; its vel/cog carry the true

@@ -95,13 +95,19 @@ class NavEstimate:
 
 @dataclass(frozen=True, slots=True)
 class BootTimeline:
-    """Simulated seconds after power-on at which the firmware reaches each stage."""
+    """Simulated seconds after power-on at which the firmware reaches each stage (default: fast)."""
 
     ready_s: float = 1.0
     gps_detected_s: float = 1.5
     gps_fix_s: float = 2.0
     origin_s: float = 3.0
     ekf_gps_s: float = 5.0
+
+
+# The real Rover SITL's boot as recorded: ready 1.4 s, u-blox detected 9.7 s, first fix 10 s, EKF origin
+# 19.9 s, EKF using GPS (pre-arm passes) 42.1 s.
+ARDUPILOT_BOOT = BootTimeline(ready_s=1.4, gps_detected_s=9.7, gps_fix_s=10.0, origin_s=19.9, ekf_gps_s=42.1)
+BOOT_PROFILES = {"fast": BootTimeline(), "ardupilot": ARDUPILOT_BOOT}
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,6 +11,7 @@ from tvpomdp_hil.errors import ConfigError, TvpomdpError
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.scenarios import Home, load_scenario
 
+from .autopilot import BOOT_PROFILES
 from .links import parse_link
 from .params import make_param_store
 from .server import ServerOptions, SitlServer
@@ -27,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--scenario", default=None, help="scenario name (usv-s1, usv-s2, rover-s1, rover-s2, rover-s3) or TOML path")
     g.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     g.add_argument("--home", default=None, metavar="LAT,LON,ALT,HDG", help="start point and heading (default: the scenario's)")
+    g.add_argument("--boot", choices=sorted(BOOT_PROFILES), default="fast",
+                   help="boot timeline: fast (armable at 5 s) or ardupilot (as the real SITL: armable at 42 s)")
     g.add_argument("--sysid", type=int, default=None, help="MAVLink system id of the vehicle (MAV_SYSID, default 1)")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
     g.add_argument("--gps-sigma", type=float, default=None, metavar="M", help="GPS horizontal noise sigma (SIM_GPS1_HSIGMA)")
@@ -166,7 +169,8 @@ def build_server(args: argparse.Namespace) -> SitlServer:
     if args.speedup < 0 or math.isnan(args.speedup):
         raise ConfigError(f"--speedup must be >= 0, got {args.speedup}")
     links = [parse_link(u) for u in (args.link or [DEFAULT_LINK])]
-    cfg = SimConfig(profile, scenario, seed=args.seed, home=home, param_overrides=overrides, extra_faults=extra)
+    cfg = SimConfig(profile, scenario, seed=args.seed, home=home, param_overrides=overrides, extra_faults=extra,
+                    boot=BOOT_PROFILES[args.boot])
     opts = ServerOptions(
         links=links, speedup=overrides["SIM_SPEEDUP"], lockstep=args.lockstep, lockstep_frame_us=args.lockstep_frame_ms * 1000,
         duration_s=args.duration, max_wall_s=args.max_wall_s,

@@ -26,13 +26,15 @@ HALF_PI = 0.5 * math.pi
 TWO_PI = 2.0 * math.pi
 
 
+def wrap_2pi(a: float) -> float:
+    """Angle wrapped to [0, 2π) (``%`` alone returns 2π for tiny negative angles)."""
+    r = a % TWO_PI
+    return 0.0 if r >= TWO_PI else r
+
+
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-π, π)."""
-    return (a + math.pi) % TWO_PI - math.pi
-
-
-def wrap_2pi(a: float) -> float:
-    return a % TWO_PI
+    return wrap_2pi(a + math.pi) - math.pi
 
 
 @dataclass(frozen=True, slots=True)

@@ -385,3 +385,4 @@ def test_random_and_hostile_messages_never_stop_the_vehicle() -> None:
         finally:
             g.close()
         assert not any("Traceback" in line for line in s.lines), "\n".join(s.lines[-20:])
+

@@ -413,3 +413,57 @@ def test_auto_follows_the_mission_and_rtl_returns_home() -> None:
             pos[0] += 0.02 * math.cos(a.demand_heading_rad)
             pos[1] += 0.02 * math.sin(a.demand_heading_rad)
     assert (6, "Reached destination") in a.texts and math.hypot(*pos) <= 3.0 + 1e-6
+
+
+# ---------------------------------------------------------------------- properties (hypothesis)
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+finite = st.floats(-5.0, 5.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(finite, finite), min_size=1, max_size=40), st.floats(-0.2, 0.2))
+def test_boat_speed_and_turn_rate_stay_within_the_hull_limits(acts: list[tuple[float, float]], theta: float) -> None:
+    s = VehicleState()
+    vmax = math.sqrt(BOAT_P.max_thrust_n / BOAT_P.drag_n_s2_per_m2)
+    for thr, steer in acts:
+        for _ in range(25):
+            s = boat_step(s, Actuation(thr, steer), Environment(theta), BOAT_P, 0.02)
+            assert 0.0 <= s.speed_mps <= vmax + 1e-9
+            assert abs(s.yaw_rate_rad_s) <= BOAT_P.yaw_rate_max_rad_s + 1e-12
+            assert s.ground_speed_mps == pytest.approx(s.speed_mps, abs=1e-9)  # the drift rotates, never speeds up
+            assert 0.0 <= s.yaw_rad < 2 * math.pi
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31), st.integers(0, 10**6), st.floats(0.0, 1.0), st.floats(0.01, 0.5), st.floats(0.01, 0.5))
+def test_a_period_draw_is_pure_and_within_the_clip(seed: int, k: int, t: float, sigma: float, clip: float) -> None:
+    from sitl.disturbance import draw_period
+
+    spec = DeviationSpec(sigma, clip)
+    a, b = draw_period(seed, k, 10.0, t, spec), draw_period(seed, k, 10.0, t, spec)
+    assert a == b and abs(a.theta_rad) <= clip
+    if t == 1.0:
+        assert not a.deviated
+    if t == 0.0:
+        assert a.deviated
+
+
+def test_ardupilot_boot_timeline_as_recorded() -> None:
+    from sitl.autopilot import ARDUPILOT_BOOT
+
+    sim = VehicleSim(SimConfig(ROVER, load_scenario("rover-s1"), boot=ARDUPILOT_BOOT))
+    ap = sim.autopilot
+    when: dict[str, float] = {}
+    while sim.now_s < 45.0:
+        sim.tick()
+        for key, flag in (("ready", ap.mode != Mode.INITIALISING), ("fix", ap.gps_fix_ok), ("origin", ap.origin_set),
+                          ("ekf", ap.ekf_using_gps), ("armable", ap.prearm_failure() is None)):
+            if flag and key not in when:
+                when[key] = sim.now_s
+    assert when["ready"] == pytest.approx(1.4, abs=0.03) and when["fix"] == pytest.approx(10.0, abs=0.03)
+    assert when["origin"] == pytest.approx(19.9, abs=0.11) and when["ekf"] == pytest.approx(42.1, abs=0.03)
+    assert when["armable"] == when["ekf"]
+    texts = [t for _, t in ap.texts]
+    assert texts.index("ArduPilot Ready") < texts.index("GPS 1: detected u-blox") < texts.index("EKF3 IMU0 origin set")
