@@ -34,7 +34,7 @@ BIT_PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 BIT_CONTROL = 23552  # angular rate, attitude, yaw position, xy position control (position modes)
 BIT_MOTORS_ARMED = 1 << 24
 
-EKF_FLAGS_OK = 831  # attitude|vel horiz|vel vert|pos horiz rel|pos horiz abs|pos vert abs|const pos? |pred horiz ok
+EKF_FLAGS_OK = 831  # as the real SITL reports once the EKF uses GPS (attitude, velocity, position ok)
 EKF_FLAGS_UNINIT = 1024
 
 NAN4 = [math.nan] * 4
@@ -80,9 +80,7 @@ class Telemetry:
             health |= BIT_CONTROL
         if ap.armed:
             enabled |= BIT_MOTORS_ARMED
-        if not ap.armed and ap.prearm_failure() is None:
-            health |= BIT_PREARM
-        elif ap.armed:
+        if ap.armed or ap.prearm_failure() is None:  # the real SITL keeps the bit while armed
             health |= BIT_PREARM
         thr = abs(ap.last_actuation.throttle)
         return mavlink.MAVLink_sys_status_message(
