@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from tvpomdp_hil.errors import ConfigError, LinkError
 from tvpomdp_hil.mav.dialect import mavlink, mavutil
-from tvpomdp_hil.mav.link import Link, connect
+from tvpomdp_hil.mav.link import Link, connect, offline_link
 from tvpomdp_hil.proxy import Framer, build_config, new_channels
 from tvpomdp_hil.proxy.endpoints import open_endpoint
 from tvpomdp_hil.proxy.faults import parse_latency, parse_per_direction, parse_probability
@@ -411,6 +411,55 @@ def test_fuzz_corpus_through_faulty_proxy(tmp_path: Path, receiver: Link) -> Non
     assert up["frames_in"] > 1000 and up["junk_bytes_in"] > 0
     assert up["junk_bytes_out"] == up["junk_bytes_in"]  # junk is forwarded untouched
     assert receiver.stats.frames_in > 0 and receiver.stats.bad_frames > 0
+
+
+def test_tcp_both_sides_reconnect(tmp_path: Path) -> None:
+    """tcpin ← GCS reconnects; tcp → autopilot restarts: the proxy carries on with whole frames."""
+    import socket
+
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(5)
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def frames(lo: int, hi: int) -> bytes:
+        return b"".join(bytes(numbered(i).pack(mav)) for i in range(lo, hi))
+
+    def read_values(conn: socket.socket, want: int) -> list[int]:
+        parser = offline_link()
+        got: list[int] = []
+        conn.settimeout(0.2)
+        end = time.monotonic() + 5
+        while len(got) < want and time.monotonic() < end:
+            try:
+                data = conn.recv(65536)
+            except TimeoutError:
+                continue
+            got += [m.value for m in parser.feed(data) if m.get_type() == "NAMED_VALUE_INT"]
+        return got
+
+    with proxy_process(tmp_path, f"tcp:127.0.0.1:{server.getsockname()[1]}", listen="tcpin:127.0.0.1:0") as px:
+        upstream, _ = server.accept()
+        gcs = socket.create_connection(("127.0.0.1", px.port))
+        data = frames(0, 10)
+        gcs.sendall(data[:17])  # a frame split across writes, then the GCS goes away mid-frame
+        gcs.sendall(data[17:-5])
+        time.sleep(0.1)
+        gcs.close()
+        gcs = socket.create_connection(("127.0.0.1", px.port))
+        gcs.sendall(frames(10, 20))
+        assert read_values(upstream, 19) == [*range(9), *range(10, 20)]
+        upstream.close()  # the autopilot restarts
+        upstream, _ = server.accept()
+        time.sleep(0.1)
+        gcs.sendall(frames(20, 30))
+        assert read_values(upstream, 10) == list(range(20, 30))
+        gcs.close()
+        upstream.close()
+        stats = px.stop()
+    server.close()
+    up = stats["up"]
+    assert up["frames_in"] == 29
+    assert up["junk_bytes_in"] == up["junk_bytes_dropped"] == len(data) // 10 - 5  # the torn frame 9
 
 
 # ------------------------------------------------------------------ against the bundled SITL

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tvpomdp_hil.errors import ConfigError
@@ -35,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--latency", metavar="MS[±J]", help="added latency in ms, optional uniform ±jitter (or MS+-J)")
     f.add_argument("--duplicate", metavar="P", help="probability that a frame is sent twice")
     f.add_argument("--reorder", metavar="P", help="probability that a frame is held back behind the next one")
-    f.add_argument("--corrupt", metavar="BER", help="per-bit error rate (bits flipped independently)")
+    f.add_argument("--corrupt", metavar="BER",
+                   help="per-bit error rate, bits flipped independently (a byte error rate q is BER ~ q/8)")
     f.add_argument("--outage", action="append", default=[], metavar="[DIR=]START+DURATION",
                    help="drop everything in this window, seconds (repeatable)")
     f.add_argument("--outage-from", choices=("start", "first-frame"), default="start",
@@ -57,6 +59,8 @@ def options_from_args(args: argparse.Namespace) -> ProxyOptions:
                           corrupt=args.corrupt, outages=args.outage)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration: must be a positive number of seconds, got {args.duration}")
+    if args.stats_json is not None and not Path(args.stats_json).resolve().parent.is_dir():
+        raise ConfigError(f"--stats-json {args.stats_json!r}: its folder does not exist")
     if not (math.isfinite(args.reorder_hold_ms) and args.reorder_hold_ms >= 0):
         raise ConfigError(f"--reorder-hold-ms: must be >= 0, got {args.reorder_hold_ms}")
     return ProxyOptions(listen=args.listen, forward=args.forward, faults=faults, seed=args.seed,

@@ -9,6 +9,11 @@ the URL grammar of :func:`~tvpomdp_hil.mav.link.parse_url` (and validates with i
 non-blocking sockets, the lowest layer that gives raw bytes both ways. Serial ports are not
 supported by the proxy.
 
+TCP: the proxy keeps one connection per side; a new client of ``tcpin`` replaces the old one,
+and ``tcp`` reconnects every 0.2 s while the server is away. An incomplete frame left at the end
+of a closed connection is dropped (counted in ``junk_bytes_dropped``), since it can never
+complete and would corrupt the first frame of the next connection at the receiver.
+
 A host left empty (``udpin::14550``) binds 127.0.0.1, not every interface; give ``0.0.0.0``
 explicitly to listen on all interfaces.
 """
@@ -137,6 +142,8 @@ class UdpClient(UdpServer):
 
 class _Stream(Endpoint):
     conn: socket.socket | None = None
+    epoch = 0
+    """Counts connects and disconnects: each change ends one byte stream (the framer is reset)."""
 
     def _read_conn(self) -> list[Chunk]:
         assert self.conn is not None
@@ -154,6 +161,7 @@ class _Stream(Endpoint):
     def _drop_conn(self) -> None:
         if self.conn is not None:
             self.conn.close()
+            self.epoch += 1
         self.conn = None
 
     def write(self, data: bytes) -> bool:
@@ -199,6 +207,7 @@ class TcpServer(_Stream):
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn.settimeout(1.0)
             self.conn = conn
+            self.epoch += 1
             return []
         if self.conn is not None and fd == self.conn.fileno():
             return self._read_conn()
@@ -217,7 +226,6 @@ class TcpClient(_Stream):
         self.addr = (host, port)
         self.conn = None
         self._next_try_s = 0.0
-        self.connects = 0
         self.service(time.monotonic())
 
     def fds(self) -> list[int]:
@@ -244,7 +252,7 @@ class TcpClient(_Stream):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(1.0)
         self.conn = sock
-        self.connects += 1
+        self.epoch += 1
 
     def close(self) -> None:
         self._drop_conn()

@@ -123,6 +123,13 @@ class Framer:
         """Release what is held back (an incomplete frame): its start byte as junk, the rest re-framed."""
         return self.push(b"", final=True)
 
+    def discard(self) -> int:
+        """Forget what is held back (the tail of a closed TCP connection); return its length."""
+        n = len(self._buf)
+        self._buf = bytearray()
+        self.junk_bytes += n
+        return n
+
     def _junk(self, data: bytes | bytearray) -> Unit:
         self.junk_bytes += len(data)
         return Unit("junk", bytes(data))

@@ -15,7 +15,7 @@ from typing import Any, Literal, TextIO
 
 from tvpomdp_hil.proxy.endpoints import Endpoint, open_endpoint
 from tvpomdp_hil.proxy.faults import DIRECTIONS, FaultChannel, FaultConfig, Release, new_channels
-from tvpomdp_hil.proxy.framing import Framer
+from tvpomdp_hil.proxy.framing import Framer, Unit
 
 OutageClock = Literal["start", "first-frame"]
 STREAM_FLUSH_S = 0.25
@@ -41,6 +41,7 @@ class _Side:
     endpoint: Endpoint
     framer: Framer
     last_push_s: float = 0.0
+    epoch: int = 0
 
 
 class Proxy:
@@ -167,23 +168,34 @@ class Proxy:
 
     def _read(self, d: str, fd: int) -> None:
         side = self.sides[d]
-        for chunk in side.endpoint.read(fd):
+        chunks = side.endpoint.read(fd)
+        epoch = getattr(side.endpoint, "epoch", 0)
+        if epoch != side.epoch:
+            # a TCP connection ended: an incomplete frame it left can never complete, and forwarding
+            # it would make the receiver's parser swallow the next good frame
+            side.epoch = epoch
+            n = side.framer.discard()
+            st = self.channels[d].stats
+            st.bytes_in += n
+            st.junk_bytes_in += n
+            st.junk_bytes_dropped += n
+        for chunk in chunks:
             now = self.clock()
             side.last_push_s = now
-            units = side.framer.push(chunk.data, final=chunk.datagram)
-            for unit in units:
-                if unit.is_frame and self.first_frame_s is None:
-                    self.first_frame_s = now
-                for r in self.channels[d].on_unit(unit, now, self._outage_t(now)):
-                    self._schedule(d, r)
+            self._on_units(d, side.framer.push(chunk.data, final=chunk.datagram), now)
         self._release_due(self.clock())
+
+    def _on_units(self, d: str, units: list[Unit], now: float) -> None:
+        for unit in units:
+            if unit.is_frame and self.first_frame_s is None:
+                self.first_frame_s = now
+            for r in self.channels[d].on_unit(unit, now, self._outage_t(now)):
+                self._schedule(d, r)
 
     def _flush_stale_streams(self, now: float) -> None:
         for d, side in self.sides.items():
             if side.framer.pending and now - side.last_push_s > STREAM_FLUSH_S:
-                for unit in side.framer.flush():
-                    for r in self.channels[d].on_unit(unit, now, self._outage_t(now)):
-                        self._schedule(d, r)
+                self._on_units(d, side.framer.flush(), now)
 
     def _schedule(self, d: str, r: Release) -> None:
         self._seq += 1
