@@ -94,6 +94,19 @@ def test_a_run_past_its_wall_limit_is_stopped_and_recorded(tmp_path: Path) -> No
     assert row["wall_s"] < 2.0 + 30.0
 
 
+def test_transient_failures_are_retried_and_config_errors_are_not(monkeypatch: pytest.MonkeyPatch,
+                                                                   tmp_path: Path) -> None:
+    from tvpomdp_hil.experiment import worker
+
+    spec = plan_runs(select_scenarios(None, ["usv-s1"]), ["mpse"], [0], tmp_path)[0]
+    outcomes = iter([{"status": "failed", "error": "WaitTimeout: TIMESYNC reply: nothing within 2 s"},
+                     {"status": "ok", "error": ""}])
+    monkeypatch.setattr(worker, "_attempt", lambda s, p: dict(next(outcomes)))
+    assert execute(spec.to_dict()) == {"status": "ok", "error": "", "attempts": 2}
+    monkeypatch.setattr(worker, "_attempt", lambda s, p: {"status": "failed", "error": "ConfigError: no"})
+    assert execute(spec.to_dict())["attempts"] == 1
+
+
 # ------------------------------------------------------------------ the sweep through the CLI
 
 
@@ -114,6 +127,7 @@ def test_results_have_one_row_per_run_and_every_column(sweep: tuple[Path, dict])
     for r in rows:
         assert tuple(r) == COLUMNS
         assert r["status"] == "ok" and r["error"] == "" and r["replay_matches"] is True, r
+        assert r["attempts"] >= 1
         assert 0.0 <= r["mae"] <= 1.0 and r["decisions"] >= 3 and r["fixes_rejected"] == 0
         assert r["end_reason"].startswith("time limit") and r["duration_limit_s"] == float(DURATION)
         assert r["wall_s"] > 0 and Path(r["log"]).is_file() and Path(r["log"]).parent == out / "logs"
@@ -177,6 +191,7 @@ def test_user_scenario_and_a_failing_run_are_reported(tmp_path: Path) -> None:
     assert rows["mpse"]["status"] == "ok" and rows["mpse"]["table"] == "user" and rows["mpse"]["scenario"] == "my-lake"
     bad = rows["no-such-planner"]
     assert bad["status"] == "failed" and "no-such-planner" in bad["error"] and bad["mae"] is None
+    assert bad["attempts"] == 1  # a configuration error is not retried
     md = (out / "tables.md").read_text()
     assert "## my-lake (user scenario" in md and "Table I" not in md
     assert re.search(r"\| MPSE \| \d\.\d{3} ± n/a \| \d+\.\d ± n/a \|", md)

@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='TOML with a table of options per planner (e.g. its budget: ["ta-despot"] max_trials = 300)')
     p.add_argument("--run-timeout", type=float, default=None, metavar="S",
                    help="wall-time limit of one run (default: its mission time + 120 s)")
+    p.add_argument("--retries", type=int, default=1, metavar="R",
+                   help="attempts after a transient failure of a run (default 1; lockstep: same figures)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary of the sweep as the last line")
@@ -54,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         table=table, seeds=args.seeds, first_seed=args.first_seed, jobs=args.jobs, out_dir=Path(args.out),
         planners=planners, scenario_files=list(args.scenario), duration_s=args.duration, scheduler=args.scheduler,
         planner_options=load_planner_options(args.planner_options), wall_limit_s=args.run_timeout,
-        plots=not args.no_plots,
+        retries=args.retries, plots=not args.no_plots,
     )
     res = run_experiment(cfg, progress=not args.no_progress)
     failed = res.failed

@@ -51,6 +51,7 @@ class ExperimentConfig:
     scheduler: str | None = None  # tcp://HOST:PORT: a Dask cluster
     planner_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     wall_limit_s: float | None = None  # per run; None: mission time + 120 s
+    retries: int = 1  # further attempts of a run after a transient failure
     plots: bool = True
 
 
@@ -87,6 +88,8 @@ def run_experiment(cfg: ExperimentConfig, *, progress: bool = True, note: Any = 
     from .sweep import check_scheduler_address, run_dask, run_local
 
     say = note or (lambda msg: print(msg, file=sys.stderr))
+    if cfg.retries < 0:
+        raise ConfigError(f"--retries must be >= 0, got {cfg.retries}")
     if cfg.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {cfg.seeds}")
     if cfg.duration_s is not None and not cfg.duration_s > 0:
@@ -102,7 +105,7 @@ def run_experiment(cfg: ExperimentConfig, *, progress: bool = True, note: Any = 
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.seeds))
     out_dir = Path(cfg.out_dir)
     specs = plan_runs(scenarios, planners, seeds, out_dir, duration_s=cfg.duration_s, wall_limit_s=cfg.wall_limit_s,
-                      planner_options=cfg.planner_options, series=cfg.plots)
+                      planner_options=cfg.planner_options, series=cfg.plots, retries=cfg.retries)
     jobs = cfg.jobs or os.cpu_count() or 1
     (out_dir / "logs").mkdir(parents=True, exist_ok=True)
 

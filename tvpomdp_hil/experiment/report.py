@@ -27,7 +27,7 @@ SUMMARY_COLUMNS = (
 )
 COLUMNS = (
     "run_id", "table", "scenario", "vehicle", "planner", "estimator", "seed", "status", "end_reason", "error",
-    *SUMMARY_COLUMNS, "replay_matches", "duration_limit_s", "wall_limit_s", "wall_s", "log", "planner_options",
+    *SUMMARY_COLUMNS, "replay_matches", "attempts", "duration_limit_s", "wall_limit_s", "wall_s", "log", "planner_options",
     "scenario_source",
 )
 """The results columns, in order (CSV header; every JSON row has exactly these keys)."""

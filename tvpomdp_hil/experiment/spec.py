@@ -73,6 +73,7 @@ class RunSpec:
     planner_options: dict[str, Any] = field(default_factory=dict)
     scenario_toml: str = ""  # the scenario's and the vehicle profile's TOML text: a worker on another
     profile_toml: str = ""  # machine needs neither our paths nor our files
+    retries: int = 1  # further attempts after a transient failure (see worker.execute)
     series: bool = True  # replay the log in the worker for the plots' series (about 15 % of a run's CPU)
 
     def to_dict(self) -> dict[str, Any]:
@@ -221,6 +222,7 @@ def plan_runs(
     wall_limit_s: float | None = None,
     planner_options: dict[str, dict[str, Any]] | None = None,
     series: bool = True,
+    retries: int = 1,
 ) -> list[RunSpec]:
     """Every scenario × planner × seed, in a fixed order; logs go to ``out_dir/logs/<run_id>.mcap``."""
     logs = out_dir.resolve() / "logs"
@@ -241,6 +243,7 @@ def plan_runs(
                     duration_s=duration, wall_limit_s=limit, log_path=str(logs / f"{run_id}.mcap"),
                     planner_options=dict((planner_options or {}).get(planner, {})),
                     scenario_toml=scenario_toml, profile_toml=profile_toml, series=series,
+                    retries=retries,
                 ))
     return specs
 

@@ -3,8 +3,8 @@
 Both call :func:`~.worker.execute` once per run (one process group per run: controller + SITL)
 and hand each row to ``on_row`` as it completes, in completion order; the caller sorts. The local
 pool keeps at most ``jobs`` runs alive (threads that each wait on one run process); on Dask each
-run is one task (``pure=False``, no retries: a failed run is a row, not a resubmission), so a
-worker thread per core is the right cluster shape. Dask is imported only here, only when asked.
+run is one task (``pure=False``, no Dask retries: ``execute`` retries transient failures itself
+and a failed run is a row), so a worker thread per core is the right cluster shape. Dask is imported only here, only when asked.
 """
 
 from __future__ import annotations

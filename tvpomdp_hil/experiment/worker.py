@@ -140,9 +140,29 @@ def _fly_files(spec: RunSpec, t0: float, scenario: Scenario, profile: VehiclePro
 # ------------------------------------------------------------------ launcher side
 
 
+NOT_RETRIED = ("ConfigError", "RunTimeout", "killed")
+"""Failures a second attempt cannot fix (a bad name or option) or that already used the run's limit."""
+
+
 def execute(spec_dict: dict[str, Any], python: str | None = None) -> dict[str, Any]:
-    """Run one spec in its own process group and return its row; kills the group on any way out."""
+    """Run one spec (up to ``1 + spec.retries`` attempts) and return its row, with ``attempts``.
+
+    A lockstep run is a pure function of its spec, so a retry after a transient failure (a step
+    reply late on an overloaded machine, a worker that died) gives the same figures a first
+    attempt would have; configuration errors and wall-time overruns are not retried.
+    """
     spec = RunSpec.from_dict(spec_dict)
+    attempt = 0
+    while True:
+        attempt += 1
+        row = _attempt(spec, python)
+        row["attempts"] = attempt
+        if row["status"] == "ok" or attempt > spec.retries or str(row.get("error", "")).startswith(NOT_RETRIED):
+            return row
+
+
+def _attempt(spec: RunSpec, python: str | None) -> dict[str, Any]:
+    """One attempt in its own process group; kills the group on any way out."""
     t0 = time.monotonic()
     cmd = [python or sys.executable, "-m", "tvpomdp_hil.experiment.worker"]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
