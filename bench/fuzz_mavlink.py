@@ -109,7 +109,8 @@ class Corpus:
     """Seeded generator of fuzz frames; ``kind`` says how each one was made."""
 
     rng: np.random.Generator
-    timestamp: int = field(default_factory=lambda: int((time.time() - 1420070400) * 100_000))
+    timestamp: int = 10**12
+    """Signing timestamp of the first signed frame (fixed, so a seed gives the same bytes every run)."""
     seq: int = 0
 
     def payload(self, msg_id: int) -> bytes:
