@@ -21,6 +21,7 @@ from tvpomdp_hil.signing import (
     harden_replay_window,
     load_signing_key,
     passphrase_key,
+    resolve_signing_key,
     send_setup_signing,
     setup_signing_message,
     signing_counters,
@@ -36,21 +37,21 @@ OTHER = hashlib.sha256(b"wrong key").digest()
 def test_key_formats_and_precedence(tmp_path: Path) -> None:
     raw = tmp_path / "raw.key"
     raw.write_bytes(bytes(range(200, 232)))  # 32 bytes, not text
-    assert load_signing_key(raw).key == bytes(range(200, 232)) and load_signing_key(str(raw)).origin == "file-raw"
+    assert load_signing_key(raw) == bytes(range(200, 232)) and resolve_signing_key(str(raw)).origin == "file-raw"
     hexf = tmp_path / "hex.key"
     hexf.write_text("  " + KEY.hex().upper() + "\n")
-    assert load_signing_key(hexf).key == KEY and load_signing_key(hexf).origin == "file-hex"
+    assert load_signing_key(hexf) == KEY and resolve_signing_key(hexf).origin == "file-hex"
     phrase = tmp_path / "phrase.txt"
     phrase.write_text("correct horse battery staple\n")
-    assert load_signing_key(phrase).key == KEY and load_signing_key(phrase).origin == "file-passphrase"
+    assert load_signing_key(phrase) == KEY and resolve_signing_key(phrase).origin == "file-passphrase"
     text32 = tmp_path / "t32"
     text32.write_text("a" * 31 + "\n")  # 32 bytes of text: a passphrase, not a raw key
-    assert load_signing_key(text32).key == hashlib.sha256(b"a" * 31).digest()
+    assert load_signing_key(text32) == hashlib.sha256(b"a" * 31).digest()
     # a literal is a passphrase hashed as MAVProxy's `signing setup` does (never hex)
-    assert load_signing_key("correct horse battery staple").key == KEY == passphrase_key("correct horse battery staple")
-    assert load_signing_key(KEY.hex()).key == hashlib.sha256(KEY.hex().encode()).digest()
-    assert load_signing_key("passphrase:./not/a/file").key == hashlib.sha256(b"./not/a/file").digest()
-    assert load_signing_key(hexf).fingerprint == hashlib.sha256(KEY).hexdigest()[:8]
+    assert load_signing_key("correct horse battery staple") == KEY == passphrase_key("correct horse battery staple")
+    assert load_signing_key(KEY.hex()) == hashlib.sha256(KEY.hex().encode()).digest()
+    assert load_signing_key("passphrase:./not/a/file") == hashlib.sha256(b"./not/a/file").digest()
+    assert resolve_signing_key(hexf).fingerprint == hashlib.sha256(KEY).hexdigest()[:8]
 
 
 def test_key_errors_name_the_file(tmp_path: Path) -> None:
@@ -80,9 +81,9 @@ def test_key_errors_name_the_file(tmp_path: Path) -> None:
 
 def test_write_key_file_is_private_and_round_trips(tmp_path: Path) -> None:
     p = write_key_file(tmp_path / "k.key", KEY)
-    assert p.stat().st_mode & 0o777 == 0o600 and load_signing_key(p).key == KEY
+    assert p.stat().st_mode & 0o777 == 0o600 and load_signing_key(p) == KEY
     q = write_key_file(tmp_path / "r.key", OTHER, hex_text=False)
-    assert load_signing_key(q).key == OTHER
+    assert load_signing_key(q) == OTHER
     with pytest.raises(ConfigError):
         write_key_file(tmp_path / "short", b"x" * 31)
 
@@ -470,7 +471,7 @@ def test_sitl_and_controller_read_a_key_alike(tmp_path: Path, case: str) -> None
     sitl_signing = pytest.importorskip("sitl.signing")
     arg = _key_cases(tmp_path)[case]
     try:
-        mine: bytes | None = load_signing_key(arg).key
+        mine: bytes | None = load_signing_key(arg)
     except ConfigError:
         mine = None
     try:

@@ -1,6 +1,7 @@
 """MAVLink 2 signing keys for the controller: load them, store them, push them to an autopilot.
 
-A key is 32 bytes. :func:`load_signing_key` takes a path or a passphrase and decides in this order:
+A key is 32 bytes. :func:`load_signing_key` takes a path or a passphrase and returns the key
+(:func:`resolve_signing_key` also says where it came from); it decides in this order:
 
 1. ``passphrase:TEXT`` — always a passphrase (for text that looks like a path);
 2. an existing file — its contents are the key:
@@ -98,8 +99,13 @@ def key_from_bytes(data: bytes, source: str) -> SigningKey:
     return SigningKey(passphrase_key(passphrase), "file-passphrase", source)
 
 
-def load_signing_key(path_or_passphrase: str | os.PathLike[str]) -> SigningKey:
-    """Resolve ``--signing-key`` to a :class:`SigningKey`; ConfigError names the file on trouble."""
+def load_signing_key(path_or_passphrase: str | os.PathLike[str]) -> bytes:
+    """The 32-byte key for ``--signing-key`` (rules: module docstring); ConfigError names the file."""
+    return resolve_signing_key(path_or_passphrase).key
+
+
+def resolve_signing_key(path_or_passphrase: str | os.PathLike[str]) -> SigningKey:
+    """Like :func:`load_signing_key`, with where the key came from and its fingerprint (for logs)."""
     arg = os.fspath(path_or_passphrase)
     if not isinstance(arg, str) or not arg:
         raise ConfigError("--signing-key: empty (give a key file or a passphrase)")

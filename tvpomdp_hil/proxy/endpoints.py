@@ -79,8 +79,7 @@ class UdpServer(Endpoint):
         self.url = url
         self.kind = "udpin"
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((host, port))
+        self.sock.bind((host, port))  # no SO_REUSEADDR: on UDP it would let two processes share the port
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = None
 
