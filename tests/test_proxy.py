@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 import time
@@ -564,3 +565,17 @@ def test_vehicle_through_lossy_slow_proxy_to_sitl(tmp_path: Path) -> None:
     assert 0 < fixes <= tapped[24]
     assert binomial_ok(down["dropped"], down["frames_in"], 0.3) and binomial_ok(up["dropped"], up["frames_in"], 0.3)
     assert 180 < down["mean_delay_ms"] < 260 and 180 < up["mean_delay_ms"] < 260
+
+
+def test_sigint_exits_cleanly_with_stats(tmp_path: Path) -> None:
+    with proxy_process(tmp_path, "udpout:127.0.0.1:9") as px:
+        assert px.proc is not None
+        time.sleep(0.3)
+        px.proc.send_signal(signal.SIGINT)
+        assert px.proc.wait(10) == 0
+        stats = px.stats()
+    assert stats["running"] is False and stats["up"]["frames_in"] == 0
+    end = time.monotonic() + 3.0  # the reader thread may still be draining the pipe
+    while time.monotonic() < end and not any(ln.strip().startswith("frames_in") for ln in px.lines):
+        time.sleep(0.05)
+    assert any(ln.strip().startswith("frames_in") for ln in px.lines)  # the table on exit
