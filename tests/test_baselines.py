@@ -1,0 +1,178 @@
+"""Vehicle baselines (DT-POMDP, TA-PBVI, TA-DESPOT): interface, determinism, sensible actions, budgets."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+
+import numpy as np
+import pytest
+
+from tvpomdp_hil.belief import GridBelief
+from tvpomdp_hil.missions import corridor_mission, track_mission
+from tvpomdp_hil.model import TransitionModel
+from tvpomdp_hil.planning.base import Decision, Planner
+from tvpomdp_hil.planning.baselines import BASELINES, ESTIMATOR_FOR, make_baseline
+from tvpomdp_hil.profiles import load_profile
+from tvpomdp_hil.progress import MissionProgress
+
+NAMES = sorted(BASELINES)
+FAST = {"dt-pomdp": {}, "ta-pbvi": {}, "ta-despot": {"max_trials": 40}}
+
+
+def _belief(profile, at, sigma=0.5, bearing=0.0) -> GridBelief:
+    tm = TransitionModel.from_profile(profile)
+    return GridBelief.from_fix(tm, np.asarray(at, float), sigma, profile.planner.extent_m, bearing)
+
+
+def _usv_leg(bearing: float = 0.0):
+    m0 = track_mission(40, 10.0, 0.0, 1000.0)
+    rot = np.array([[math.cos(bearing), -math.sin(bearing)], [math.sin(bearing), math.cos(bearing)]])
+    return dataclasses.replace(m0, waypoints=m0.waypoints @ rot.T)
+
+
+def test_registry_and_estimators() -> None:
+    for name in NAMES:
+        pl = make_baseline(name)
+        assert isinstance(pl, Planner) and pl.name == name
+        assert ESTIMATOR_FOR[name] == pl.estimator
+    assert ESTIMATOR_FOR["dt-pomdp"] == "classical"
+    assert ESTIMATOR_FOR["ta-pbvi"] == ESTIMATOR_FOR["ta-despot"] == "window"
+    with pytest.raises(ValueError):
+        make_baseline("mpse")
+    with pytest.raises(ValueError):
+        make_baseline("ta-despot", time_budget_s=0.1)  # a time budget needs a clock
+    with pytest.raises(RuntimeError):
+        make_baseline("ta-pbvi").decide(None, 0.0, 0.9, MissionProgress(), np.random.default_rng(0))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_valid_decision_deterministic_for_the_seed(name: str) -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 20.0, 400.0)
+    runs = []
+    for _ in range(2):
+        pl = make_baseline(name, **FAST[name])
+        pl.reset(m, p)
+        out = []
+        for k, T in enumerate([0.9, 0.85, 0.8]):
+            b = _belief(p, [k * 20.0, 1.0], 1.0)
+            out.append(pl.decide(b, 10.0 * k, T, MissionProgress(next_index=2 * k), np.random.default_rng(k)))
+        runs.append(out)
+    for d1, d2 in zip(*runs, strict=True):
+        assert isinstance(d1, Decision)
+        assert 0 <= d1.action_index < len(p.actions) and math.isfinite(d1.value)
+        a = p.actions[d1.action_index]
+        assert d1.course_rad == pytest.approx(d1.reference_bearing_rad + a.course_offset_rad)
+        assert d1.speed_mps == a.speed_mps
+        assert d1.q_values is not None and d1.q_values.shape == (len(p.actions),)
+        assert d1.action_index == d2.action_index and d1.value == d2.value
+        np.testing.assert_array_equal(d1.q_values, d2.q_values)
+        assert d1.info == d2.info
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("bearing", [0.0, 0.9])
+def test_full_T_straight_leg_heads_along_the_leg(name: str, bearing: float) -> None:
+    p = load_profile("usv")
+    pl = make_baseline(name, **FAST[name])
+    pl.reset(_usv_leg(bearing), p)
+    d = pl.decide(_belief(p, [0.0, 0.0]), 0.0, 1.0, MissionProgress(), np.random.default_rng(0))
+    a = p.actions[d.action_index]
+    assert a.course_offset_rad == 0.0 and a.speed_mps == p.speeds.max(), a.label
+    assert d.course_rad == pytest.approx(bearing) and d.reference_bearing_rad == pytest.approx(bearing)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_rover_on_the_centreline_goes_straight(name: str) -> None:
+    p = load_profile("turtlebot")
+    pl = make_baseline(name, **FAST[name])
+    pl.reset(corridor_mission(300.0, 6.0, 0.0, 10.0), p)
+    d = pl.decide(
+        _belief(p, [50.3, 0.0], 0.2), 0.0, 1.0, MissionProgress(next_index=5), np.random.default_rng(0)
+    )
+    assert p.actions[d.action_index].course_offset_rad == 0.0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_off_track_usv_steers_back(name: str) -> None:
+    p = load_profile("usv")
+    pl = make_baseline(name, **FAST[name])
+    pl.reset(track_mission(40, 10.0, 0.0, 1000.0), p)
+    d = pl.decide(_belief(p, [0.0, 8.0]), 0.0, 1.0, MissionProgress(), np.random.default_rng(0))
+    assert p.actions[d.action_index].course_offset_rad < 0  # the track is to the right
+
+
+def test_finished_mission_stops() -> None:
+    p = load_profile("usv")
+    for name in NAMES:
+        pl = make_baseline(name)
+        pl.reset(track_mission(5, 10.0, 0.0, 100.0), p)
+        done = MissionProgress(next_index=6, goal_reached=True)
+        d = pl.decide(_belief(p, [50.0, 0.0]), 0.0, 0.9, done, np.random.default_rng(0))
+        assert d.info.get("done") and d.speed_mps == 0.0
+
+
+def test_dt_pomdp_plans_once_per_fixed_horizon_epoch() -> None:
+    p = load_profile("usv")
+    pl = make_baseline("dt-pomdp")
+    pl.reset(track_mission(40, 10.0, 0.0, 1000.0), p)
+    layers = []
+    for k in range(p.planner.horizon_steps + 1):
+        b = _belief(p, [k * 2.0, 0.0])
+        d = pl.decide(b, k * p.decision_step_s, 0.9, MissionProgress(), np.random.default_rng(0))
+        layers.append(d.info["layer"])
+    H = p.planner.horizon_steps
+    assert layers == [*range(H), 0]
+
+
+def test_ta_despot_honours_trial_and_time_budgets() -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 0.0, 1000.0)
+    b = _belief(p, [0.0, 1.0], 1.0)
+    pl = make_baseline("ta-despot", max_trials=5)
+    pl.reset(m, p)
+    d = pl.decide(b, 0.0, 0.8, MissionProgress(), np.random.default_rng(0))
+    assert 1 <= d.info["trials"] <= 5
+    ticks = itertools.count()
+    fake = make_baseline("ta-despot", time_budget_s=0.02, clock=lambda: 1e-3 * next(ticks))
+    fake.reset(m, p)
+    d = fake.decide(b, 0.0, 0.8, MissionProgress(), np.random.default_rng(0))
+    assert 1 <= d.info["trials"] <= 20
+    real = make_baseline("ta-despot", time_budget_s=0.1, clock=time.perf_counter)
+    real.reset(m, p)
+    t0 = time.perf_counter()
+    d = real.decide(b, 0.0, 0.8, MissionProgress(), np.random.default_rng(0))
+    assert time.perf_counter() - t0 < 2.0  # generous: budget 0.1 s plus one trial and the bounds
+
+
+def test_ta_pbvi_honours_its_time_budget() -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 0.0, 1000.0)
+    b = _belief(p, [0.0, 1.0], 1.0)
+    ticks = itertools.count()
+    pl = make_baseline("ta-pbvi", time_budget_s=0.0, clock=lambda: 1e-3 * next(ticks))
+    pl.reset(m, p)
+    d = pl.decide(b, 0.0, 0.8, MissionProgress(), np.random.default_rng(0))
+    assert d.info["points_backed"] == 0 and 0 <= d.action_index < len(p.actions)
+    full = make_baseline("ta-pbvi", points_per_layer=2)
+    full.reset(m, p)
+    d = full.decide(b, 0.0, 0.8, MissionProgress(), np.random.default_rng(0))
+    assert d.info["points_backed"] >= p.planner.horizon_steps - 1
+
+
+def test_time_aware_planners_use_the_trend_of_T_hat() -> None:
+    p = load_profile("usv")
+    m = track_mission(40, 10.0, 0.0, 1000.0)
+    for name in ("ta-pbvi", "ta-despot"):
+        pl = make_baseline(name, **FAST[name])
+        pl.reset(m, p)
+        pl.decide(_belief(p, [0.0, 0.0]), 0.0, 0.9, MissionProgress(), np.random.default_rng(0))
+        d = pl.decide(_belief(p, [20.0, 0.0]), 10.0, 0.88, MissionProgress(), np.random.default_rng(0))
+        assert d.info["T_seq"] == pytest.approx([0.88, 0.86, 0.84, 0.82])
+    dt = make_baseline("dt-pomdp")
+    dt.reset(m, p)
+    d = dt.decide(_belief(p, [0.0, 0.0]), 0.0, 0.9, MissionProgress(), np.random.default_rng(0))
+    assert d.info["T_seq"] == pytest.approx([0.9] * 4)
