@@ -201,12 +201,11 @@ def mutated_toml(draw: st.DrawFn) -> tuple[str, bytes]:
     return path.stem, data
 
 
-KNOWN_LOADER_BUGS = {
-    ("AttributeError", "_parse_plan"): "missionfiles._parse_plan: a .plan whose \"mission\" is not an object",
-    ("OverflowError", "_grid"): "profiles._grid: an action grid whose (max - min) / step overflows to inf",
-}
-"""Bugs found by this fuzzing in files owned by others (each has a strict xfail regression test
-below). The fuzz tests tolerate exactly these signatures, so they keep hunting for new ones."""
+KNOWN_LOADER_BUGS: dict[tuple[str, str], str] = {}
+"""Loader bugs found by this fuzzing and not fixed yet, as (exception type, function) → description.
+The fuzz tests tolerate exactly these signatures, so they keep hunting for new ones. Empty: the two
+found so far (a non-object ``mission`` in a .plan, an overflowing action grid) are fixed and have
+regression tests below."""
 
 
 def _known_bug(exc: BaseException) -> str | None:
@@ -315,7 +314,6 @@ def test_mutated_wpl_only_config_errors(tmp_path: Path, seed: int, ops: list[str
     expect_config_error_naming(p, lambda q: load_mission_file(q, ORIGIN))
 
 
-@pytest.mark.xfail(reason=KNOWN_LOADER_BUGS[("AttributeError", "_parse_plan")], raises=AttributeError, strict=True)
 def test_plan_with_non_object_mission_is_a_config_error(tmp_path: Path) -> None:
     p = tmp_path / "m.plan"
     p.write_text(json.dumps({"fileType": "Plan", "mission": None}))
@@ -323,7 +321,6 @@ def test_plan_with_non_object_mission_is_a_config_error(tmp_path: Path) -> None:
         load_mission_file(p, ORIGIN)
 
 
-@pytest.mark.xfail(reason=KNOWN_LOADER_BUGS[("OverflowError", "_grid")], raises=OverflowError, strict=True)
 def test_overflowing_action_grid_is_a_config_error(tmp_path: Path) -> None:
     text = (VEHICLES_DIR / "usv.toml").read_text().replace("thrust_n = [0.0, 35.0, 5.0]", "thrust_n = [0.0, 1e300, 1e-300]")
     assert "1e-300" in text

@@ -87,7 +87,10 @@ def _parse_plan(text: str, source: str) -> list[tuple[float, float]]:
         raise ConfigError(f"not a QGC .plan (invalid JSON: {e})", source=source) from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise ConfigError('not a QGC .plan (no "fileType": "Plan")', source=source)
-    items = doc.get("mission", {}).get("items")
+    mission = doc.get("mission")
+    if not isinstance(mission, dict):
+        raise ConfigError(f"mission must be an object, got {type(mission).__name__}", source=source)
+    items = mission.get("items")
     if not isinstance(items, list):
         raise ConfigError("mission.items missing or not a list", source=source)
     out: list[tuple[float, float]] = []

@@ -120,7 +120,10 @@ def _grid(tbl: Table, key: str) -> np.ndarray:
         raise tbl.error(key, f"step must be > 0, got {step}")
     if hi < lo:
         raise tbl.error(key, f"max must be >= min, got {[lo, hi, step]}")
-    n = int(round((hi - lo) / step)) + 1
+    span = (hi - lo) / step
+    if not math.isfinite(span) or span > 1000:
+        raise tbl.error(key, f"grid has more than 1000 values: {[lo, hi, step]}")
+    n = int(round(span)) + 1
     if n > 1000:
         raise tbl.error(key, f"grid has {n} values; at most 1000 allowed")
     return lo + step * np.arange(n)
