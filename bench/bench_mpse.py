@@ -2,15 +2,17 @@
 
 Run:  .venv/bin/python bench/bench_mpse.py [--seeds 40] [--sections timing,table,variants,grid]
 
-* timing: median wall time of one full MPSE update (weights + EM estimate) with a 200-observation
-  window, and its two parts.
+* timing: median wall time of one full anchored-mode MPSE update (weights + EM estimate) with a
+  200-observation window, and its two parts; then the joint mode's update (path solve) at 20 and 50.
 * table: MAE (mean and 95% CI over seeds) per estimator, scenario and sensor noise (2 and 4 deg),
-  all estimators at their shipped defaults, plus the paired difference MPSE - each baseline.
-* variants: MPSE with one setting changed at a time from the shipped defaults (negative
+  all estimators at their shipped defaults (``mpse`` = joint mode, ``mpse-anchored`` = the paper's
+  one-step form), plus the paired difference mpse - each other estimator.
+* variants: mpse-anchored with one setting changed at a time from its defaults (negative
   autocorrelation treatment, score scaling, window, weights, eps, warm-up, EM vs Newton).
 * controls: every estimator on two schedules nobody tuned for (T = t/20 rising; a sinusoid).
-* grid: the selection sweep the defaults were chosen from (mean MAE over all ten cells, on seeds
-  disjoint from the ones the table reports); slow, not run by default.
+* grid: the selection sweeps the defaults were chosen from (mean MAE over all ten cells, on seeds
+  disjoint from the ones the table reports): the anchored grid (``mpse-anchored``'s settings) and
+  the joint-mode grid (``mpse``'s); slow, not run by default.
 
 Synthetic evidence: :mod:`tvpomdp_hil.estimation.synthetic` (75 decision steps on [0, 20] s).
 Seeds: the table and variants use seeds 100.., the grid uses 0..19.
@@ -42,6 +44,7 @@ DEG = math.pi / 180.0
 NOISES = (2.0, 4.0)
 TV = ("usv_s2", "rover_s2", "rover_s3")
 BASELINES = ("classical", "window", "discounted", "bocpd")
+MPSES = ("mpse", "mpse-anchored")
 
 
 def evidence(seeds: range) -> dict[tuple[str, float], list]:
@@ -82,7 +85,7 @@ def section_timing() -> None:
     configs = [("shipped weights", {}), ("all three scores w=(1,1,1)", {"w_a": 1.0, "w_r": 1.0, "w_d": 1.0})]
     for label, kw in configs:
         for method in ("em", "newton"):
-            est = MPSE(window=200, method=method, **kw)
+            est = MPSE(window=200, method=method, mode="anchored", **kw)
             est.reset([0.5, 0.5])
             for i in range(200):
                 est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
@@ -110,23 +113,48 @@ def section_timing() -> None:
     print()
 
 
+def section_timing_joint() -> None:
+    print("== timing: one MPSE update in joint mode (path solve), window full ==")
+    ev = generate_evidence("usv_s2", np.random.default_rng(0), n_steps=600)
+    for window in (20, 50):
+        for label, kw in (("defaults", {}), ("recency w_r=1", {"w_r": 1.0})):
+            est = MPSE(window=window, mode="joint", **kw)
+            est.reset([0.5, 0.5])
+            for i in range(window):
+                est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+            times, cpu = [], []
+            for i in range(window, ev.t.size):
+                t0 = time.perf_counter()
+                c0 = time.thread_time()
+                est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+                cpu.append(time.thread_time() - c0)
+                times.append(time.perf_counter() - t0)
+            tt = np.array(times) * 1e6
+            tc = np.array(cpu) * 1e6
+            print(f"window={window:3d} {label:14s} wall median {np.median(tt):7.1f} us p90 {np.percentile(tt, 90):8.1f} us"
+                  f" | CPU (thread) median {np.median(tc):7.1f} us p90 {np.percentile(tc, 90):7.1f} us"
+                  f" max {tc.max():7.1f} us (n={tt.size})")
+    print()
+
+
 def section_table(evs: dict) -> dict:
     print(f"== MAE per estimator (shipped defaults), mean +- 95% CI over {len(next(iter(evs.values())))} seeds ==")
     prm = MPSEParams()
     print("MPSE defaults:", {k: v for k, v in asdict(prm).items() if k != "delta_max"},
           "; delta_max per scenario:", {k: v.delta_max for k, v in SCENARIOS.items()})
-    res = {name: run_all(evs, name) for name in ("mpse",) + BASELINES}
+    res = {name: run_all(evs, name) for name in MPSES + BASELINES}
     print(f"{'scenario':>9} {'noise':>5} " + " ".join(f"{n:>15}" for n in res))
     for sc in SCENARIOS:
         for so in NOISES:
             cells = " ".join(f"{res[n][(sc, so)].mean():7.3f}+-{ci95(res[n][(sc, so)]):5.3f}" for n in res)
             print(f"{sc:>9} {int(so):>4}d {cells}")
-    print("\npaired difference MPSE - baseline (negative = MPSE better), mean +- 95% CI:")
-    print(f"{'scenario':>9} {'noise':>5} " + " ".join(f"{n:>15}" for n in BASELINES))
+    others = ("mpse-anchored",) + BASELINES
+    print("\npaired difference mpse (joint) - other (negative = mpse better), mean +- 95% CI:")
+    print(f"{'scenario':>9} {'noise':>5} " + " ".join(f"{n:>15}" for n in others))
     for sc in SCENARIOS:
         for so in NOISES:
             cells = []
-            for n in BASELINES:
+            for n in others:
                 d = res["mpse"][(sc, so)] - res[n][(sc, so)]
                 mark = "*" if abs(d.mean()) > ci95(d) else " "
                 cells.append(f"{d.mean():+7.3f}+-{ci95(d):5.3f}{mark}")
@@ -140,7 +168,7 @@ def section_table(evs: dict) -> dict:
 
 
 def section_variants(evs: dict) -> None:
-    print("== MPSE variants (mean MAE) ==")
+    print("== mpse-anchored variants (mean MAE) ==")
     d = MPSEParams()
     blocks: list[tuple[str, list[tuple[str, dict]]]] = []
     one = [("shipped defaults", {})]
@@ -173,13 +201,13 @@ def section_variants(evs: dict) -> None:
         print(f"-- {title}")
         print(header())
         for label, kw in variants:
-            print(row(label, run_all(evs, "mpse", **kw)), flush=True)
+            print(row(label, run_all(evs, "mpse-anchored", **kw)), flush=True)
     print()
 
 
 def section_controls(seeds: range) -> None:
     print("== control schedules (never used for selection): mean MAE +- 95% CI ==")
-    names = ("mpse",) + BASELINES
+    names = MPSES + BASELINES
     print(f"{'scenario':>11} {'noise':>5} " + " ".join(f"{n:>15}" for n in names))
     for sc, scen in CONTROL_SCENARIOS.items():
         for so in NOISES:
@@ -198,16 +226,35 @@ def _grid_job(args: tuple[dict, dict]) -> tuple[dict, dict]:
     return kw, run_all(evs, "mpse", **kw)
 
 
+def section_grid_joint(evs: dict, jobs: int) -> None:
+    print("== joint-mode selection grid (tuning seeds), all by mean MAE over the ten cells ==")
+    grid = []
+    for window in (10, 20, 40, 75):
+        for wa, wr, wd in ((0, 0, 0), (0, 1, 0), (0, 1, 0.5), (1, 1, 1)):
+            for eps in (2.0, 8.0):
+                if wr == 0 and eps != 2.0:
+                    continue
+                grid.append({"mode": "joint", "window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps})
+    with Pool(jobs) as pool:
+        results = pool.map(_grid_job, [(evs, kw) for kw in grid], chunksize=2)
+    scored = [(np.mean([v.mean() for v in res.values()]), kw, res) for kw, res in results]
+    scored.sort(key=lambda s: s[0])
+    print(header())
+    for _, kw, res in scored:
+        print(row(" ".join(f"{k}={v}" for k, v in kw.items() if k != "mode"), res))
+    print()
+
+
 def section_grid(evs: dict, jobs: int) -> None:
-    print("== selection grid (tuning seeds), best 25 by mean MAE over all ten cells ==")
+    print("== anchored selection grid (tuning seeds), best 25 by mean MAE over all ten cells ==")
     grid = []
     for window, (wa, wr, wd), eps, warm, ps in itertools.product(
         (20, 40, 75), itertools.product((0, 0.5, 1), (0, 0.5, 1), (0, 0.5, 1)), (0.5, 2.0, 8.0), (0, 5), (2.0, 5.0)
     ):
         if wr == 0 and eps != 2.0:
             continue
-        grid.append({"window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps, "warmup": warm,
-                     "prior_strength": ps})
+        grid.append({"mode": "anchored", "window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps,
+                     "warmup": warm, "prior_strength": ps})
     with Pool(jobs) as pool:
         results = pool.map(_grid_job, [(evs, kw) for kw in grid], chunksize=8)
     scored = [(np.mean([v.mean() for v in res.values()]), kw, res) for kw, res in results]
@@ -223,11 +270,12 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=40, help="seeds for table and variants (>= 20)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes for the grid")
     ap.add_argument("--sections", default="timing,table,variants,controls",
-                    help="comma list: timing,table,variants,controls,grid")
+                    help="comma list: timing,table,variants,controls,grid,gridjoint")
     args = ap.parse_args()
     sections = set(args.sections.split(","))
     if "timing" in sections:
         section_timing()
+        section_timing_joint()
     if sections & {"table", "variants"}:
         evs = evidence(range(100, 100 + args.seeds))
         if "table" in sections:
@@ -238,6 +286,8 @@ def main() -> None:
         section_controls(range(100, 100 + args.seeds))
     if "grid" in sections:
         section_grid(evidence(range(20)), args.jobs)
+    if "gridjoint" in sections:
+        section_grid_joint(evidence(range(20)), args.jobs)
 
 
 if __name__ == "__main__":

@@ -127,19 +127,21 @@ def test_update_returns_a_copy_and_estimate_matches() -> None:
 @pytest.mark.parametrize("normalise", ["sum", "max", "none"])
 def test_mpse_respects_rate_bound(negative: str, normalise: str) -> None:
     ev = generate_evidence("rover_s3", np.random.default_rng(2), n_steps=120)
-    est = MPSE(delta_max=0.02, negative=negative, normalise=normalise, w_a=1.0, w_r=1.0, w_d=1.0)
+    est = MPSE(delta_max=0.02, mode="anchored", negative=negative, normalise=normalise, w_a=1.0, w_r=1.0,
+               w_d=1.0)
     p = run_estimator(est, ev)
     steps = np.abs(np.diff(np.vstack(([0.5, 0.5], p)), axis=0))
     warm = est.params.warmup  # the first `warmup` updates are unbounded by design
     assert steps[warm:].max() <= 0.02 + 1e-12
     assert steps[warm:].max() >= 0.02 - 1e-12  # the bound is really active on this schedule
     # the paper's scheme (no warm-up) bounds every step, the first one included
-    p0 = run_estimator(MPSE(delta_max=0.02, warmup=0, negative=negative, normalise=normalise), ev)
+    p0 = run_estimator(MPSE(delta_max=0.02, mode="anchored", warmup=0, negative=negative, normalise=normalise),
+                       ev)
     assert np.abs(np.diff(np.vstack(([0.5, 0.5], p0)), axis=0)).max() <= 0.02 + 1e-12
 
 
 def test_mpse_bound_scales_with_skipped_steps() -> None:
-    est = MPSE(delta_max=0.02, step_dt=0.5, warmup=0)
+    est = MPSE(delta_max=0.02, mode="anchored", step_dt=0.5, warmup=0)
     est.update(0.0, [0.0, 1.0], 0.0)
     before = est.estimate[0]
     after = est.update(2.0, [0.0, 1.0], 0.0)[0]  # four decision steps later
@@ -147,7 +149,7 @@ def test_mpse_bound_scales_with_skipped_steps() -> None:
 
 
 def test_mpse_warmup_lifts_the_bound_for_first_updates() -> None:
-    est = MPSE(delta_max=0.02, warmup=1, prior_strength=2.0)
+    est = MPSE(delta_max=0.02, mode="anchored", warmup=1, prior_strength=2.0)
     p = est.update(0.0, [1.0, 0.0], 1.0)
     assert p[0] == pytest.approx(2.0 / 3.0)  # (1 pseudo + 1 observed) / (2 pseudo + 1)
     q = est.update(0.25, [1.0, 0.0], 1.0)
@@ -194,9 +196,10 @@ def test_mpse_weights_degenerate_window() -> None:
 
 
 def test_mpse_beats_classical_on_drifting_schedule() -> None:
-    # USV scenario 2 (T = 1 - t/20, sensor noise 2 deg), seeds 500..519, shipped defaults. Measured:
-    # MPSE 0.192, classical 0.261, gap 0.069 (standard error 0.008), MPSE better on 19 of 20 seeds.
-    # The thresholds sit ~5 standard errors below that, so the test fails if the advantage halves.
+    # USV scenario 2 (T = 1 - t/20, sensor noise 2 deg), seeds 500..519, shipped defaults (joint mode).
+    # Measured: MPSE 0.176, classical 0.261, gap 0.085 (standard error 0.011), MPSE better on 20 of 20
+    # seeds (anchored form before it: 0.192, gap 0.069). The thresholds sit well below that, so the
+    # test fails if the advantage halves.
     gaps = []
     for seed in range(20):
         ev = generate_evidence("usv_s2", np.random.default_rng(500 + seed))

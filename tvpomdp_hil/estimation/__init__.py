@@ -5,7 +5,8 @@
 * :class:`Estimator` -- the one online interface: ``reset(prior)``, ``update(t, likelihood, z)`` ->
   estimate (``estimate[0] = T_t``), ``estimate``, ``name``. Evidence and EM design:
   :mod:`~tvpomdp_hil.estimation.base`, :mod:`~tvpomdp_hil.estimation.em`.
-* :class:`MPSE` and the baselines :class:`ClassicalMLE`, :class:`WindowMLE`, :class:`DiscountedMLE`,
+* :func:`joint_path_mle2` -- the rate-bounded path MLE (``k = 2``) behind MPSE's joint mode.
+* :class:`MPSE` (``mpse``; :class:`MPSEAnchored` is ``mpse-anchored``, the paper's one-step form) and the baselines :class:`ClassicalMLE`, :class:`WindowMLE`, :class:`DiscountedMLE`,
   :class:`BOCPD`; :func:`make_estimator` builds any of them by name.
 * :mod:`~tvpomdp_hil.estimation.synthetic` -- the paper's scenarios as synthetic evidence.
 """
@@ -16,6 +17,7 @@ from tvpomdp_hil.estimation.base import Estimator, WindowBuffer, nominal_score
 from tvpomdp_hil.estimation.baselines import BOCPD, ClassicalMLE, DiscountedMLE, WindowMLE
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture, weighted_log_likelihood
 from tvpomdp_hil.estimation.errors import EstimationInputError
+from tvpomdp_hil.estimation.joint import PathSolution, joint_path_mle2, path_objective
 from tvpomdp_hil.estimation.mle import (
     CoupledSolution,
     KKTSolution,
@@ -25,10 +27,11 @@ from tvpomdp_hil.estimation.mle import (
     log_likelihood,
     mle2,
 )
-from tvpomdp_hil.estimation.mpse import MPSE, MPSEParams, mpse_weights
+from tvpomdp_hil.estimation.mpse import ANCHORED_DEFAULTS, MPSE, MPSEAnchored, MPSEParams, mpse_weights
 from tvpomdp_hil.estimation.registry import ESTIMATORS, make_estimator
 
 __all__ = [
+    "ANCHORED_DEFAULTS",
     "BOCPD",
     "ClassicalMLE",
     "CoupledSolution",
@@ -38,17 +41,21 @@ __all__ = [
     "EstimationInputError",
     "KKTSolution",
     "MPSE",
+    "MPSEAnchored",
     "MPSEParams",
+    "PathSolution",
     "WindowBuffer",
     "WindowMLE",
     "constrained_weighted_mle",
     "constrained_weighted_mle_kkt",
     "coupled_weighted_mle_osqp",
+    "joint_path_mle2",
     "log_likelihood",
     "make_estimator",
     "maximise_weighted_mixture",
     "mle2",
     "mpse_weights",
     "nominal_score",
+    "path_objective",
     "weighted_log_likelihood",
 ]

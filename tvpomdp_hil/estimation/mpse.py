@@ -12,13 +12,67 @@ One decision step at a time (time ``t`` in s, likelihood vector ``l`` and score 
    * recency ``R_i = 1 / (t - t_i + eps)`` with ``t - t_i`` in s;
    * deviation ``D_i = |z_i - mean(z)|`` over the window;
 
-3. combine ``w_i = w_a A_i + w_r R_i + w_d D_i``;
-4. estimate ``p_t = argmax sum_i w_i log(l_i . p)`` over the simplex within
-   ``|p - p_{t-1}| <= delta_max * steps`` (``steps`` = decision steps elapsed since the last update,
-   from ``step_dt``; 1 if ``step_dt`` is None), by EM whose M-step is the exact solver
-   (:mod:`tvpomdp_hil.estimation.em`), warm-started at ``p_{t-1}``.
+3. combine ``w_i = w_a A_i + w_r R_i + w_d D_i`` (each term normalised, all ``>= 0``; all three
+   mixing weights 0 means equal weights);
+4. estimate, in one of two modes (``MPSEParams.mode``):
 
-Decisions. Measured with ``bench/bench_mpse.py``: synthetic evidence from the paper's five
+   * ``"joint"`` (default, ``mpse``): the paper's constraint is on the *true* ``T``,
+     ``|T_t - T_{t-1}| <= delta_max``. So estimate the window's whole path jointly (Ornik & Topcu's
+     rate-bounded MLE with MPSE's weights): ``max sum_i w_i log(T_i l_i0 + (1 - T_i) l_i1)`` subject to
+     ``|T_{i+1} - T_i| <= delta_max * (steps between i and i+1)`` and ``0 <= T_i <= 1``, and report
+     ``T_t`` = the newest point of the optimal path. Concave; solved exactly by a primal-dual interior
+     point on the tridiagonal KKT system (:mod:`tvpomdp_hil.estimation.joint`), warm-started from the
+     previous path shifted by one. Pseudo-counts are spread over the steps in proportion to ``w``
+     (so ``delta_max = 0`` gives the anchored form's unbounded weighted MLE of the window). No
+     warm-up is needed (there is no anchor at the prior). ``k > 2`` falls back to ``"anchored"``.
+   * ``"anchored"`` (``mpse-anchored``, the paper's literal one-step form): ``p_t = argmax sum_i w_i
+     log(l_i . p)`` over the simplex within ``|p - p_{t-1}| <= delta_max * steps`` around the
+     previous *estimate* (``steps`` = decision steps elapsed since the last update, from ``step_dt``;
+     1 if ``step_dt`` is None), by EM whose M-step is the exact solver
+     (:mod:`tvpomdp_hil.estimation.em`), warm-started at ``p_{t-1}``.
+
+Joint mode: why and what it buys (measured 2026-12-12). Anchoring the box on the previous
+estimate adds lag on noisy evidence: the estimate can only creep ``delta_max`` per step towards a
+noisy target, so it trails a drifting ``T`` (and a window MLE trails by ~``window/2 x slope``). The
+joint path removes both lags: the path may bend at up to ``delta_max`` per step, and its newest
+point is fitted to the newest evidence. The price is variance at the path's end (the last few
+points are fitted to few steps), which shows on constant schedules.
+
+* Defaults (one set, every vehicle and schedule, not tuned per scenario): the best mean MAE over
+  the ten synthetic cells of a grid on tuning seeds 0..19 (``bench/bench_mpse.py --sections
+  gridjoint``: window 10/20/40/75 x weights (0,0,0), (0,1,0), (0,1,0.5), (1,1,1) x eps 2/8 s):
+  window 20 with equal weights, all 0.199 / tv 0.218. Windows 40 and 75 tie (0.199); recency
+  ``w_r=1, eps=8`` is within noise (0.201); ``eps=2`` recency 0.206; the deviation score (0.218-0.225)
+  and all three scores (0.238-0.250) are worse: concentrated weight makes the path's end noisier.
+  So on this evidence the memory prioritisation adds nothing on top of the joint rate-bounded fit.
+* Synthetic table, 40 reporting seeds 100..139 (``bench/bench_mpse.py --sections table``), mean MAE
+  all / tv: mpse (joint) 0.201 / 0.228, mpse-anchored 0.205 / 0.245, window 0.201 / 0.231,
+  discounted 0.204 / 0.237, bocpd 0.227 / 0.241, classical 0.216 / 0.278.
+* Pure-model GPS bench, 30 seeds each (``tvpomdp-hil estimate --vehicle V --schedule S --seeds 30``),
+  MAE: usv-s1 mpse 0.118 (anchored 0.136, classical 0.073, window 0.086); usv-s2 mpse 0.141
+  (anchored 0.283, window 0.152, bocpd 0.159); rover-s1 mpse 0.125 (anchored 0.103, classical
+  0.124); rover-s2 mpse 0.160 (anchored 0.252, bocpd 0.130, discounted 0.137, window 0.138); rover-s3
+  mpse 0.328 (anchored 0.411, discounted 0.356). Mean over the five: mpse 0.174, window 0.179,
+  discounted 0.179, bocpd 0.192, classical 0.198, anchored 0.237.
+* Where MPSE (joint) wins: schedules that move fast, at up to ``delta_max`` per step -- usv-s2's
+  linear drift (best of all on the GPS bench; on the synthetic one window is 0.005-0.012 better),
+  rover-s3's sigmoid rise and sharp fall (best by 0.02-0.08 on both benches), the rising and
+  sinusoid controls (tied best with window). It beats the anchored
+  form on every drifting schedule except synthetic rover-s2.
+* Where it loses: constant ``T`` (usv-s1, rover-s1): the cumulative/classical MLE and the
+  discounted one average far more steps; the joint path's free end costs 0.02-0.04 MAE, and the
+  anchored form (which barely moves once settled) is better there too. The exponential decay
+  ``T = 0.9 exp(-0.05 t)`` (rover-s2): steep early then flat; bocpd, discounted and window are
+  better by 0.02-0.03. MPSE never uses anything but ``delta_max`` to smooth; when ``T`` moves
+  slower than the bound, a method with a longer memory wins.
+
+Update time (``bench/bench_mpse.py --sections timing``, machine under load ~9 on 2 cores, so CPU
+thread time is the meaningful figure): joint mode ~1.0-1.2 ms median, p90 ~1.5-1.9 ms with a 20- or
+50-step window (about 10 interior-point iterations); anchored mode ~45-75 us median with a
+200-step window.
+
+Anchored mode: decisions (measured before the joint mode existed; these are ``mpse-anchored``'s
+settings, :data:`ANCHORED_DEFAULTS`). Measured with ``bench/bench_mpse.py``: synthetic evidence from the paper's five
 scenarios at 2 and 4 deg sensor noise, 75 steps over 20 s. Figures are mean MAE over the ten cells
 ("all") and over the six drifting cells ("tv"), 40 seeds not used for selection:
 
@@ -51,7 +105,7 @@ scenarios at 2 and 4 deg sensor noise, 75 steps over 20 s. Figures are mean MAE 
   ``prior_strength=2`` adds Dirichlet pseudo-counts (the same Beta(1,1) the baselines get), so that a
   few soft observations do not put the target on a vertex. The paper's scheme (both off) gives all
   0.234, tv 0.300, worse than the classical MLE's tv 0.278. The shipped settings give 0.205 / 0.245.
-* **Defaults**, one set for every vehicle and schedule (:class:`MPSEParams`). They are the best by
+* **Defaults** (now :data:`ANCHORED_DEFAULTS`), one set for every vehicle and schedule. They are the best by
   mean MAE over the ten cells of a grid on 20 separate tuning seeds (window, three weights, eps,
   warm-up, pseudo-counts): window 20, recency only (``w_r=1, w_a=w_d=0``), eps 2 s, warm-up 5,
   pseudo-counts 2. They were not tuned per scenario. Uniform weights within the same box come
@@ -72,8 +126,11 @@ import numpy as np
 from tvpomdp_hil.estimation.base import Estimator, WindowBuffer
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture
 from tvpomdp_hil.estimation.errors import EstimationInputError
+from tvpomdp_hil.estimation.joint import _solve as _joint_solve
 
-__all__ = ["MPSE", "MPSEParams", "mpse_weights"]
+__all__ = ["ANCHORED_DEFAULTS", "MPSE", "MPSEAnchored", "MPSEParams", "mpse_weights"]
+
+_MODES = ("joint", "anchored")
 
 _NEGATIVE = ("clip", "abs", "shift")
 _NORMALISE = ("sum", "max", "none")
@@ -84,6 +141,11 @@ class MPSEParams:
     """MPSE settings.
 
     Attributes:
+        mode: ``"joint"`` -- maximise the weighted likelihood over the window's whole path
+            ``T_i`` under ``|T_{i+1} - T_i| <= delta_max * steps`` and report its newest point
+            (:mod:`tvpomdp_hil.estimation.joint`); ``"anchored"`` -- the paper's one-step form, the box
+            ``|p_t - p_{t-1}| <= delta_max * steps`` around the previous *estimate*. ``k > 2`` always
+            runs ``"anchored"`` (the path solver is for ``k = 2``).
         delta_max: bound on ``|p_t - p_{t-1}|`` per decision step (probability units).
         window: number of recent decision steps kept.
         w_a, w_r, w_d: mixing weights of the autocorrelation, recency and deviation scores (>= 0).
@@ -94,16 +156,19 @@ class MPSEParams:
         step_dt: decision step in s used to count elapsed steps (None: each update is one step).
         em_iters, em_tol: EM iteration cap and tolerance per update (warm-started).
         method: ``"em"`` or ``"newton"`` (``k = 2``: same optimum, found by 1-D Newton).
-        warmup: number of first updates without the rate box. The bound constrains how fast the
+        joint_tol: interior-point tolerance of the joint mode (duality gap per constraint).
+        warmup: number of first updates without the rate box (anchored mode only: the joint path
+            has no anchor at the prior, so it needs no warm-up). The bound constrains how fast the
             true ``T_t`` moves, not how wrong the prior guess may be; 0 is the paper's scheme.
         prior_strength: Dirichlet pseudo-counts ``prior_strength * prior`` added to the expected
             counts (the weights are rescaled to sum to the window length first); 0 is the paper's.
     """
 
     delta_max: float = 0.02
+    mode: str = "joint"
     window: int = 20
     w_a: float = 0.0
-    w_r: float = 1.0
+    w_r: float = 0.0
     w_d: float = 0.0
     eps: float = 2.0
     negative: str = "clip"
@@ -114,6 +179,7 @@ class MPSEParams:
     method: str = "em"
     warmup: int = 5
     prior_strength: float = 2.0
+    joint_tol: float = 1e-9
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> EstimationInputError:
@@ -141,6 +207,15 @@ class MPSEParams:
             raise bad("warmup", "must be an integer >= 0")
         if self.method not in ("em", "newton"):
             raise bad("method", "must be 'em' or 'newton'")
+        if self.mode not in _MODES:
+            raise bad("mode", f"must be one of {_MODES}")
+        if not (isinstance(self.joint_tol, int | float) and math.isfinite(self.joint_tol) and self.joint_tol > 0.0):
+            raise bad("joint_tol", "must be a finite number > 0")
+
+
+#: The anchored (paper's literal one-step) form with the settings tuned for it (registry ``mpse-anchored``).
+ANCHORED_DEFAULTS: dict[str, object] = {"mode": "anchored", "window": 20, "w_a": 0.0, "w_r": 1.0, "w_d": 0.0,
+                                        "eps": 2.0, "warmup": 5, "prior_strength": 2.0}
 
 
 def mpse_weights(t: float, ts: np.ndarray, z: np.ndarray, params: MPSEParams) -> np.ndarray:
@@ -188,9 +263,10 @@ class MPSE(Estimator):
     """Memory Prioritized State Estimation (module docstring): weighted window MLE under a rate bound."""
 
     name: ClassVar[str] = "mpse"
+    _base: ClassVar[dict[str, object]] = {}
 
     def __init__(self, prior: object = (0.5, 0.5), params: MPSEParams | None = None, **overrides: object) -> None:
-        base = params if params is not None else MPSEParams()
+        base = params if params is not None else MPSEParams(**self._base)  # type: ignore[arg-type]
         try:
             self.params = replace(base, **overrides)  # type: ignore[arg-type]
         except TypeError as exc:
@@ -202,6 +278,8 @@ class MPSE(Estimator):
         self.last_weights = np.zeros(0)
         self._n_updates = 0
         self._pseudo = self.params.prior_strength * self._prior if self.params.prior_strength > 0 else None
+        self._path = np.zeros(0)  # joint mode: the last optimal path (oldest first)
+        self.last_path = np.zeros(0)
 
     def _update(self, t: float, ell: np.ndarray, z: float) -> np.ndarray:
         prm = self.params
@@ -214,6 +292,8 @@ class MPSE(Estimator):
         if self._pseudo is not None:
             w = w * (w.size / float(w.sum()))
         self._n_updates += 1
+        if prm.mode == "joint" and self.k == 2:
+            return self._joint(w)
         delta = prm.delta_max * steps if self._n_updates > prm.warmup else math.inf
         return maximise_weighted_mixture(
             self._buf.likelihood,
@@ -225,3 +305,40 @@ class MPSE(Estimator):
             tol=prm.em_tol,
             method=prm.method,
         )
+
+    def _joint(self, w: np.ndarray) -> np.ndarray:
+        prm = self.params
+        lk = self._buf.likelihood
+        n = w.size
+        ts = self._buf.t
+        if prm.step_dt is not None:
+            gaps = np.maximum(1.0, np.round(np.diff(ts) / prm.step_dt))
+        else:
+            gaps = np.ones(n - 1)
+        d = prm.delta_max * gaps
+        if self._pseudo is not None:
+            share = w / float(w.sum())
+            c0, c1 = self._pseudo[0] * share, self._pseudo[1] * share
+        else:
+            c0 = c1 = np.zeros(n)
+        # warm start / tie-break: the previous path shifted by one, the new step at its newest value
+        prev = self._path  # n - 1 <= prev.size <= n: its last n - 1 steps are this window's first ones
+        xr = np.empty(n)
+        if prev.size == 0:
+            xr[:] = self._prior[0]
+        else:
+            xr[: n - 1] = prev[prev.size - (n - 1) :]
+            xr[n - 1] = prev[-1]
+        sol = _joint_solve(np.ascontiguousarray(lk[:, 0]), np.ascontiguousarray(lk[:, 1]), w, d, c0, c1, xr,
+                           prm.joint_tol, 100)
+        self._path = sol.x
+        self.last_path = sol.x
+        p0 = float(sol.x[-1])
+        return np.array([p0, 1.0 - p0])
+
+
+class MPSEAnchored(MPSE):
+    """MPSE in the paper's literal one-step form (``mode="anchored"``) with its own tuned defaults."""
+
+    name: ClassVar[str] = "mpse-anchored"
+    _base: ClassVar[dict[str, object]] = ANCHORED_DEFAULTS
