@@ -12,12 +12,9 @@ passphrase; a passphrase's key is ``sha256(passphrase)``.
 
 from __future__ import annotations
 
-import hashlib
-import re
 import time
-from pathlib import Path
 
-from tvpomdp_hil.errors import ConfigError
+from tvpomdp_hil.signing import harden_replay_window, load_signing_key
 
 from .links import Channel
 from .mavlink import mavlink
@@ -27,23 +24,8 @@ ALWAYS_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLIN
 
 
 def load_key(value: str) -> bytes:
-    """32-byte key from a file, 64 hex digits in a file, or a passphrase."""
-    if not value:
-        raise ConfigError("--signing-key: empty (give a key file or a passphrase)")
-    if value.startswith("passphrase:"):
-        return hashlib.sha256(value[len("passphrase:"):].encode()).digest()
-    p = Path(value).expanduser()
-    if p.is_file():
-        raw = p.read_bytes()
-        text = raw.decode("utf-8", "replace").strip()
-        if len(raw) == 32 and not raw.decode("latin-1").isprintable():
-            return raw
-        if re.fullmatch(r"[0-9a-fA-F]{64}", text):
-            return bytes.fromhex(text)
-        return hashlib.sha256(raw.decode("utf-8", "replace").rstrip("\n").encode()).digest()
-    if "/" in value or value.startswith(("~", ".")) or value.endswith(".key"):
-        raise ConfigError(f"--signing-key: no such key file: {value}")
-    return hashlib.sha256(value.encode()).digest()
+    """The 32-byte key of ``--signing-key``, read by exactly the controller's rules (a pure helper)."""
+    return load_signing_key(value)
 
 
 def now_timestamp() -> int:
@@ -56,6 +38,9 @@ class Signing:
     def __init__(self, key: bytes | None) -> None:
         self.key = key
         self.timestamp = now_timestamp() if key else 0
+        # one replay table for every channel, as ArduPilot keeps: a frame replayed into another link
+        # is refused too
+        self.stream_timestamps: dict[tuple[int, int, int], int] = {}
 
     def apply(self, ch: Channel, link_id: int, channel0: bool) -> None:
         """Configure ``ch``'s encoder and parser for the current key (or turn signing off)."""
@@ -66,6 +51,8 @@ class Signing:
             dec.allow_unsigned_callback = None
             return
         enc.secret_key = dec.secret_key = self.key
+        dec.stream_timestamps = self.stream_timestamps
+        harden_replay_window(ch.parser)
         enc.sign_outgoing = True
         enc.link_id = link_id & 0xFF
         enc.timestamp = max(enc.timestamp, self.timestamp)

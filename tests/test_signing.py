@@ -214,9 +214,6 @@ def test_timestamps_must_increase_per_stream(vehicle_side: Link) -> None:
     assert values(drain(vehicle_side), "ts") == [1, 4, 5]  # equal/older rejected; another stream is separate
 
 
-@pytest.mark.xfail(reason="pymavlink's check_signature stores the stream timestamp before verifying the "
-                          "signature, so one forged frame with a far-future timestamp blocks the genuine stream "
-                          "(fix belongs in tvpomdp_hil.mav.link: verify, then record)", strict=True)
 def test_forged_frame_cannot_poison_the_replay_window(vehicle_side: Link) -> None:
     port = vehicle_side.local_address[1]
     t = signing_timestamp()
@@ -371,9 +368,6 @@ def test_sitl_channel_zero_accepts_unsigned_like_ardupilot_usb(signed_sitl: Any)
 
 
 @needs_sitl_signing
-@pytest.mark.xfail(reason="SITL: each link has its own pymavlink parser and replay table; ArduPilot keeps one "
-                          "signing_streams table for all channels, so a frame replayed into another link is refused",
-                   strict=True)
 @pytest.mark.timeout(60)
 def test_sitl_refuses_replay_from_another_link(signed_sitl: Any) -> None:
     good, other = RawGcs(_udp_port(signed_sitl, 0), KEY), RawGcs(_udp_port(signed_sitl, 1), None)
@@ -391,9 +385,6 @@ def test_sitl_refuses_replay_from_another_link(signed_sitl: Any) -> None:
 
 
 @needs_sitl_signing
-@pytest.mark.xfail(reason="SITL uses pymavlink's check_signature, which records a stream's timestamp before "
-                          "verifying the signature: one forged frame blocks the genuine GCS (fix: "
-                          "tvpomdp_hil.signing.harden_replay_window on each channel's parser)", strict=True)
 @pytest.mark.timeout(60)
 def test_sitl_forged_frame_does_not_block_the_genuine_gcs(signed_sitl: Any) -> None:
     port = _udp_port(signed_sitl)
@@ -461,11 +452,8 @@ def _key_cases(tmp: Path) -> dict[str, str]:
 
 @pytest.mark.parametrize("case", [
     "raw", "hex", "phrase", "literal", "prefix",
-    pytest.param("text32", marks=pytest.mark.xfail(strict=True, reason="sitl.signing.load_key reads a 32-byte "
-                                                    "text file ending in a newline as a raw key; the controller as a "
-                                                    "passphrase (the SITL could call tvpomdp_hil.signing.load_signing_key)")),
-    pytest.param("empty", marks=pytest.mark.xfail(strict=True, reason="sitl.signing.load_key turns an empty key file "
-                                                   "into sha256(''); the controller refuses it (ConfigError)")),
+    "text32",
+    "empty",
 ])
 def test_sitl_and_controller_read_a_key_alike(tmp_path: Path, case: str) -> None:
     sitl_signing = pytest.importorskip("sitl.signing")

@@ -65,7 +65,7 @@ def test_key_rules(tmp_path) -> None:
     assert load_key(str(tmp_path / "raw.key")) == raw
     (tmp_path / "hex.key").write_text(raw.hex() + "\n")
     assert load_key(str(tmp_path / "hex.key")) == raw
-    with pytest.raises(Exception, match="no such key file"):
+    with pytest.raises(Exception, match="signing key file not found"):
         load_key(str(tmp_path / "missing.key"))
 
 

@@ -29,6 +29,7 @@ from typing import Any, Literal
 
 from tvpomdp_hil.errors import LinkError
 from tvpomdp_hil.mav.dialect import mavlink, mavutil, new_parser
+from tvpomdp_hil.signing import harden_replay_window
 
 Direction = Literal["in", "out"]
 Tap = Callable[["RawFrame"], None]
@@ -199,6 +200,9 @@ class Link:
         if initial_timestamp is None:
             initial_timestamp = int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0) * 100_000)
         signing.timestamp = initial_timestamp
+        # pymavlink records a stream's timestamp before it checks the signature, so one forged frame
+        # with a far-future timestamp would block the genuine stream: check first, then record
+        harden_replay_window(self._mav)
 
     # ---------------------------------------------------------------- receive
     def recv(self, timeout_s: float | None = 0.0) -> Any | None:
