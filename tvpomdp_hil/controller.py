@@ -359,8 +359,16 @@ class MissionController:
         """Enter GUIDED/OFFBOARD with a zero-speed setpoint, arm (retrying while pre-arm checks fail)."""
         v = self.vehicle
         bearing = self.brain.mission.leg_bearing(0)
-        v.start_guided(Setpoint(enu_course_to_compass(bearing), 0.0))
         deadline_wall = time.monotonic() + self.arm_timeout_s
+        while True:  # on a lossy link the mode change or its heartbeat can be lost: try again
+            try:
+                v.start_guided(Setpoint(enu_course_to_compass(bearing), 0.0))
+                break
+            except (CommandRefused, WaitTimeout) as exc:
+                if time.monotonic() > deadline_wall:
+                    raise
+                self.event("mode_retry", f"entering {v.guided_mode_name} failed, retrying: {exc}", level=3)
+                self._idle(1.0)
         while True:
             try:
                 # the ACK marks the moment the autopilot armed (its heartbeat may come up to 1 s later)

@@ -43,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
                  "--max-wall-s", "1800"]
     sitl_args += ["--lockstep"] if lockstep else ["--speedup", str(args.speedup)]
     if args.signing_key:
-        sitl_args += ["--signing-key", args.signing_key]
+        # the SITL's first link is ArduPilot's channel 0 (USB), which accepts unsigned traffic; the
+        # controller connects to a second one, where signing is enforced
+        sitl_args += ["--signing-key", args.signing_key, "--link", "tcpin:127.0.0.1:0", "--link", "tcpin:127.0.0.1:0"]
     key = parse_signing_key(args.signing_key)
     bar = None if args.no_progress else tqdm(total=round(duration), unit="s", desc=f"{scenario.name} {settings.planner}",
                                               file=sys.stderr, dynamic_ncols=True)
@@ -61,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         with SitlProcess(sitl_args) as sitl:
             options = RunOptions(
-                connect_url=sitl.tcp_url, duration_s=duration, brain=settings, lockstep=lockstep,
+                connect_url=("tcp:" + sitl.links[1].split(":", 1)[1]) if args.signing_key else sitl.tcp_url,
+                duration_s=duration, brain=settings, lockstep=lockstep,
                 speedup=args.speedup if not lockstep else 1.0, signing_key=key,
                 log_path=Path(args.log) if args.log else None, scenario=scenario.name,
             )
