@@ -69,6 +69,22 @@ class ExperimentOutcome:
         return [r for r in self.rows if r["status"] != "ok"]
 
 
+def code_version() -> dict[str, Any]:
+    """The git commit of the code that ran and whether the tree had local changes (best effort)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    if head.returncode != 0:
+        return {"commit": None, "dirty": None}
+    return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+
+
 def _sigterm_interrupts() -> Any:
     """In the main thread: SIGTERM ends the sweep like Ctrl-C (live runs killed, results written)."""
     if threading.current_thread() is not threading.main_thread():
@@ -145,7 +161,7 @@ def run_experiment(cfg: ExperimentConfig, *, progress: bool = True, note: Any = 
     scenario_order = [s.name for s in scenarios]
     rows.sort(key=lambda r: order_key(r, scenario_order, planners))
     meta = {
-        "tvpomdp_hil": __version__, "python": platform.python_version(), "machine": platform.node(),
+        "tvpomdp_hil": __version__, "code": code_version(), "python": platform.python_version(), "machine": platform.node(),
         "cpus": os.cpu_count(), "scheduler": cfg.scheduler or f"local pool, {jobs} jobs",
         "table": cfg.table, "planners": planners, "skipped": skipped, "seeds": seeds,
         "duration_s": cfg.duration_s, "planner_options": cfg.planner_options,

@@ -148,6 +148,10 @@ def markdown_report(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
            f"{'mission time limit ' + format(meta['duration_s'], 'g') + ' s' if meta.get('duration_s') else 'full-length missions'}; "
            f"lockstep SITL over MAVLink.", "",
            "Cells: mean ± 95 % CI half-width (t-interval over seeds); the paper's value in parentheses.", ""]
+    code = meta.get("code") or {}
+    if code.get("commit"):
+        out += [f"Code: {code['commit'][:12]}{' with local changes' if code.get('dirty') else ''}; "
+                f"{meta.get('scheduler', '')}; {meta.get('wall_s', 0.0):.0f} s wall.", ""]
     if meta.get("interrupted"):
         out += [f"**Interrupted**: {len(rows)} of {meta.get('planned_runs')} runs completed.", ""]
     timed = sorted(p for p, o in (meta.get("planner_options") or {}).items() if o.get("time_budget_s") is not None)
