@@ -13,6 +13,7 @@ import math
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -92,6 +93,24 @@ def test_a_run_past_its_wall_limit_is_stopped_and_recorded(tmp_path: Path) -> No
     row = execute(spec.to_dict())
     assert row["status"] == "failed" and "wall-time limit" in row["error"], row
     assert row["wall_s"] < 2.0 + 30.0
+
+
+def test_a_hung_run_is_killed_with_its_whole_process_group(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from tvpomdp_hil.experiment import worker
+
+    pidfile = tmp_path / "child.pid"
+    fake_python = tmp_path / "hang.sh"  # stands in for the interpreter: a run that never answers, with a child
+    fake_python.write_text(f"#!/bin/sh\nsleep 60 &\necho $! > {pidfile}\nwait\n")
+    fake_python.chmod(0o755)
+    monkeypatch.setattr(worker, "GRACE_S", 0.5)
+    spec = plan_runs(select_scenarios(None, ["usv-s1"]), ["mpse"], [0], tmp_path, wall_limit_s=1.0)[0]
+    row = execute(spec.to_dict(), python=str(fake_python))
+    assert row["status"] == "failed" and row["error"].startswith("killed:") and row["attempts"] == 1, row
+    child = int(pidfile.read_text())
+    deadline = time.monotonic() + 5
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not Path(f"/proc/{child}").exists(), "the run's child process outlived the kill"
 
 
 def test_transient_failures_are_retried_and_config_errors_are_not(monkeypatch: pytest.MonkeyPatch,

@@ -56,7 +56,7 @@ def check_scheduler_address(address: str) -> str:
     return address
 
 
-def run_dask(specs: list[RunSpec], address: str, on_row: RowSink, *, connect_timeout_s: float = 30.0) -> None:
+def run_dask(specs: list[RunSpec], address: str, on_row: RowSink, *, connect_timeout_s: float = 10.0) -> None:
     """One task per run on the Dask cluster at ``address``; rows as the tasks complete."""
     try:
         from distributed import Client, as_completed
