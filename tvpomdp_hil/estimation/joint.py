@@ -20,6 +20,11 @@ flat in some directions; it moves the optimum by ~``rho / curvature``, far below
 the 1e-6 at which the tests compare against CVXOPT. Stops when the duality gap per constraint and
 the relative residuals fall below ``tol``.
 
+Accuracy, checked against CVXOPT (``solvers.cp`` at 1e-12 tolerances) on 200 random instances
+(``n`` 1..59, ``d`` in {0, 0.01, 0.05, 0.2, 1}, pseudo-counts 0 or 0.05): worst ``max |x - x_cvxopt|``
+2.0e-7 at ``tol=1e-12`` (this function's default), 1.2e-6 at 1e-11 (MPSE's ``joint_tol``), 7.8e-5
+at 1e-9; median 10-11 iterations, max 33. ``tests/test_joint.py`` asserts 1e-6 on 40 of them.
+
 Edge cases (tested): ``d = 0`` gives a constant path equal to the weighted MLE of the whole window;
 ``d >= 1`` leaves the steps uncoupled (per-step MLEs); when ``f`` is constant (every step
 uninformative or unweighted, no pseudo-counts) every feasible path is optimal and ``x_ref`` is

@@ -66,10 +66,11 @@ points are fitted to few steps), which shows on constant schedules.
   better by 0.02-0.03. MPSE never uses anything but ``delta_max`` to smooth; when ``T`` moves
   slower than the bound, a method with a longer memory wins.
 
-Update time (``bench/bench_mpse.py --sections timing``, machine under load ~9 on 2 cores, so CPU
-thread time is the meaningful figure): joint mode ~1.0-1.2 ms median, p90 ~1.5-1.9 ms with a 20- or
-50-step window (about 10 interior-point iterations); anchored mode ~45-75 us median with a
-200-step window.
+Update time (``bench/bench_mpse.py --sections timing``, machine under load 6-9 on 2 cores, so CPU
+thread time is the meaningful figure; wall time p90 was 2.5-20 ms from preemption): joint mode
+0.75-1.2 ms CPU median, p90 1.1-1.9 ms, with a 20- or 50-step window (about 10 interior-point
+iterations, each one tridiagonal factorisation and two solves); anchored mode 45-75 us wall median,
+p90 <= 132 us, with a 200-step window. One update per 10-30 s decision step either way.
 
 Anchored mode: decisions (measured before the joint mode existed; these are ``mpse-anchored``'s
 settings, :data:`ANCHORED_DEFAULTS`). Measured with ``bench/bench_mpse.py``: synthetic evidence from the paper's five
@@ -156,7 +157,8 @@ class MPSEParams:
         step_dt: decision step in s used to count elapsed steps (None: each update is one step).
         em_iters, em_tol: EM iteration cap and tolerance per update (warm-started).
         method: ``"em"`` or ``"newton"`` (``k = 2``: same optimum, found by 1-D Newton).
-        joint_tol: interior-point tolerance of the joint mode (duality gap per constraint).
+        joint_tol: interior-point tolerance of the joint mode (duality gap per constraint); 1e-11
+            puts the path within ~1e-6 of the exact optimum (see :mod:`~tvpomdp_hil.estimation.joint`).
         warmup: number of first updates without the rate box (anchored mode only: the joint path
             has no anchor at the prior, so it needs no warm-up). The bound constrains how fast the
             true ``T_t`` moves, not how wrong the prior guess may be; 0 is the paper's scheme.
@@ -179,7 +181,7 @@ class MPSEParams:
     method: str = "em"
     warmup: int = 5
     prior_strength: float = 2.0
-    joint_tol: float = 1e-9
+    joint_tol: float = 1e-11
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> EstimationInputError:
