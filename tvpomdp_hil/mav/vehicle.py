@@ -281,7 +281,7 @@ class Vehicle:
         else:
             self._pump_once(timeout_s)
 
-    def step(self, timeout_s: float = 2.0) -> int:
+    def step(self, timeout_s: float = 10.0) -> int:
         """Send TIMESYNC(tc1=0) and pump until its reply; return the vehicle's time in ns.
 
         Against the bundled SITL in ``--lockstep`` mode this advances simulated time by one frame
