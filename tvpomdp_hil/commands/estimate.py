@@ -207,7 +207,7 @@ def bench(
                  "schedule": ro.t / setup.schedule.time_unit_s}[time_base]  # fmt: skip
         step_unit = {"seconds": setup.step_s, "steps": 1.0, "schedule": setup.step_s / setup.schedule.time_unit_s}
         for name in names:
-            params: dict[str, Any] = {"step_dt": step_unit[time_base]} if name == "mpse" else {}
+            params: dict[str, Any] = {"step_dt": step_unit[time_base]} if name.startswith("mpse") else {}
             params.update((overrides or {}).get(name, {}))
             est = make_estimator(name, setup.delta_max, (prior, 1.0 - prior), **params)
             t_hat = run_estimator_on(est, ro, times)
