@@ -16,7 +16,7 @@ from tvpomdp_hil.model import TransitionModel
 from tvpomdp_hil.planning.base import Decision, Planner
 from tvpomdp_hil.planning.baselines import BASELINES, ESTIMATOR_FOR, make_baseline
 from tvpomdp_hil.profiles import load_profile
-from tvpomdp_hil.progress import MissionProgress
+from tvpomdp_hil.progress import MissionProgress, MissionScorer
 
 NAMES = sorted(BASELINES)
 FAST = {"dt-pomdp": {}, "ta-pbvi": {}, "ta-despot": {"max_trials": 40}}
@@ -176,3 +176,29 @@ def test_time_aware_planners_use_the_trend_of_T_hat() -> None:
     dt.reset(m, p)
     d = dt.decide(_belief(p, [0.0, 0.0]), 0.0, 0.9, MissionProgress(), np.random.default_rng(0))
     assert d.info["T_seq"] == pytest.approx([0.9] * 4)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_closed_loop_usv_follows_the_waypoints_at_full_T(name: str) -> None:
+    p = load_profile("usv")
+    m = track_mission(12, 10.0, 15.0, 300.0)
+    pl = make_baseline(name, **FAST[name])
+    pl.reset(m, p)
+    scorer = MissionScorer(m, p.reward)
+    b = _belief(p, m.start, 1.5, m.leg_bearing(0))
+    pos = np.array(m.start, float)
+    rng = np.random.default_rng(5)
+    for k in range(12):
+        d = pl.decide(b, k * p.decision_step_s, 1.0, scorer.progress, rng)
+        if d.info.get("done"):
+            break
+        new = pos + d.speed_mps * p.decision_step_s * np.array(
+            [math.cos(d.course_rad), math.sin(d.course_rad)]
+        )
+        for f in np.linspace(0.0, 1.0, 50):
+            scorer.observe(*(pos + f * (new - pos)))
+        pos = new
+        b.predict(d.action_index, 1.0, d.reference_bearing_rad)
+        b.update(pos + rng.normal(0, 0.5, 2), 0.5)
+    pr = scorer.progress
+    assert pr.goal_reached and pr.waypoints_reached >= 10, (pr.reached, pr.missed)

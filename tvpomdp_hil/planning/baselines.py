@@ -357,10 +357,9 @@ class DTPOMDPPlanner(_GridPlanning):
             rows = self._deep_rows_at(j)
             q = ep.Q[j][:, cells] @ w
             i = int(np.argmax(q))
-            full = np.full(len(self.profile.actions), -np.inf)
-            full[self.deep[rows]] = q
-            info = {"layer": j, "epoch_start_step": ep.n0}
-            return self._decision(ep.ctx, int(self.deep[rows[i]]), float(q[i]), full, info)
+            info = {"layer": j, "epoch_start_step": ep.n0, "layer_actions": int(rows.size)}
+            # only the layer's reduced action set has values: no per-action array
+            return self._decision(ep.ctx, int(self.deep[rows[i]]), float(q[i]), None, info)
         T_seq = self._T_seq(t_s, T_hat)
         ctx = self._context(belief, progress, T_seq)
         _, Q = self._layered_values(ctx)
@@ -462,13 +461,14 @@ class TAPBVIPlanner(_GridPlanning):
     def _obs_scores(self, pred: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Observations reachable from ``pred`` and ``P(o)·b^{a,o}·α_j`` for each alpha ``j``: ``(n_o,)``, ``(J, n_o)``."""
         x = np.flatnonzero(pred)
-        o = (x[:, None] + self.obs_off[None, :]).ravel()
+        o = np.clip(x[:, None] + self.obs_off[None, :], 0, self.P - 1).ravel()
         w = (pred[x][:, None] * self.obs_w[None, :]).ravel()
-        xs = np.repeat(x, self.obs_off.size)
-        obs, inv = np.unique(o, return_inverse=True)
-        inv = inv.ravel()
-        scores = np.stack([np.bincount(inv, weights=w * g[xs], minlength=obs.size) for g in G])
-        return obs, scores
+        gx = G[:, x]  # (J, n)
+        scores = np.stack(
+            [np.bincount(o, weights=w * np.repeat(g, self.obs_off.size), minlength=self.P) for g in gx]
+        )
+        obs = np.flatnonzero(np.bincount(o, weights=w, minlength=self.P))
+        return obs, scores[:, obs]
 
     def _successor(self, pred: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A posterior ``b^{a,o}`` for one observation simulated from ``pred``."""
@@ -486,7 +486,6 @@ class TAPBVIPlanner(_GridPlanning):
         pred = self._push(b, int(self.deep[r]), T, ctx.live)
         obs, scores = self._obs_scores(pred, G_next)
         best = np.zeros(self.P, np.int64)  # unreached observations: the default-policy vector (row 0)
-        obs = np.clip(obs, 0, self.P - 1)
         best[obs] = np.argmax(scores, axis=0)
         # Z(s') = Σ_o O(o|s') α_{best(o)}(s'): row 0 except for cells from which a reached o is observable
         Z = G_next[0].copy()
@@ -642,10 +641,8 @@ class _GridScenarioModel:
         self.deep_row[pl.deep] = np.arange(pl.deep.size)
         self.cumN = np.cumsum(pl.n_w, axis=1)
         self.cumD = np.cumsum(pl.d_w, axis=1)
-        ph = pl.na + 2 * pl.margin
         self.block = max(1, int(obs_block))
         self.blocks_per_row = pl.pw // self.block + 1
-        del ph
 
     def actions(self, depth: int) -> np.ndarray:
         return self.pl.actions_at(depth)
