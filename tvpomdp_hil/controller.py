@@ -65,6 +65,15 @@ def enu_course_to_compass(course_rad: float) -> float:
     return (math.pi / 2.0 - course_rad) % (2.0 * math.pi)
 
 
+def build_estimator(name: str, profile: VehicleProfile, prior_T: float, params: dict[str, Any] | None = None) -> Any:
+    """An estimator by name for this vehicle: ``Δmax`` from its profile, and for MPSE the decision step
+    (so a skipped, unusable step counts as elapsed time for the rate bound)."""
+    p = dict(params or {})
+    if name.startswith("mpse"):
+        p.setdefault("step_dt", profile.decision_step_s)
+    return make_estimator(name, profile.planner.delta_max, (prior_T, 1.0 - prior_T), **p)
+
+
 @dataclass(frozen=True)
 class BrainSettings:
     """Choices of one run: estimator and planner by name, with their options, and the prior ``T``."""
@@ -117,8 +126,7 @@ class MissionBrain:
         s = self.settings
         self.rng = np.random.default_rng(s.seed)
         self.evidence = CourseEvidence(EvidenceConfig.from_profile(profile))
-        prior = (s.prior_T, 1.0 - s.prior_T)
-        self.estimator = make_estimator(s.estimator_name, profile.planner.delta_max, prior, **s.estimator_params)
+        self.estimator = build_estimator(s.estimator_name, profile, s.prior_T, s.estimator_params)
         self.T_hat = float(s.prior_T)
         self.planner = make_planner(s.planner, **s.planner_options)
         self.belief_model = TransitionModel.from_profile(profile)

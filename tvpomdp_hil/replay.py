@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from .controller import build_estimator
 from .errors import ConfigError, LogError
-from .estimation import make_estimator
 from .geodesy import GeoOrigin
 from .mcaplog import topics
 from .mcaplog.reader import LogReader, decode_metadata_value
@@ -83,9 +83,7 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
         prior_T = float(run["settings"].get("prior_T", 0.5))
     elif isinstance(run.get("settings"), str):
         prior_T = float(json.loads(run["settings"]).get("prior_T", 0.5))
-    offline = {
-        name: make_estimator(name, profile.planner.delta_max, (prior_T, 1.0 - prior_T)) for name in (estimators or [])
-    }
+    offline = {name: build_estimator(name, profile, prior_T) for name in (estimators or [])}
     offline_T = {name: prior_T for name in offline}
     offline_err: dict[str, list[float]] = {name: [] for name in offline}
     series = ReplaySeries(reestimated={name: [] for name in offline})
