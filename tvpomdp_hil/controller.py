@@ -48,7 +48,7 @@ from .mcaplog.writer import LogWriter
 from .metrics import TRACK, RunMetrics, mission_to_metadata
 from .missions import Mission
 from .model import TransitionModel
-from .planning import make_planner, reference_bearing
+from .planning import ESTIMATOR_FOR, make_planner, reference_bearing
 from .profiles import VehicleProfile
 from .progress import MissionScorer
 
@@ -57,7 +57,7 @@ TRUTH_DEVIATION = "/truth/deviation"
 TRUE_DEV_NAME = "TRUE_DEV"
 
 #: which estimator each planner is paired with (the paper's pairing)
-ESTIMATOR_FOR_PLANNER = {"mpse": "mpse", "dt-pomdp": "classical", "ta-pbvi": "window", "ta-despot": "window"}
+ESTIMATOR_FOR_PLANNER = ESTIMATOR_FOR
 
 
 def enu_course_to_compass(course_rad: float) -> float:

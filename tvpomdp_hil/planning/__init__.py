@@ -80,9 +80,13 @@ from __future__ import annotations
 
 from ..progress import MissionProgress
 from .base import Decision, Planner, reference_bearing
+from .baselines import BASELINES, ESTIMATOR_FOR, make_baseline
 from .mpse import MPSEPlanner, T_schedule
 
 __all__ = [
+    "BASELINES",
+    "ESTIMATOR_FOR",
+    "PLANNERS",
     "Decision",
     "MPSEPlanner",
     "MissionProgress",
@@ -93,8 +97,14 @@ __all__ = [
 ]
 
 
+PLANNERS = ("mpse", *BASELINES)
+
+
 def make_planner(name: str, **options: object) -> Planner:
-    """A planner by name (``"mpse"``); options go to its constructor."""
+    """A planner by name (``"mpse"``, ``"dt-pomdp"``, ``"ta-pbvi"``, ``"ta-despot"``); options go to its
+    constructor. :data:`ESTIMATOR_FOR` names the estimator each is paired with in the paper."""
     if name == "mpse":
         return MPSEPlanner(**options)  # type: ignore[arg-type]
-    raise ValueError(f"unknown planner {name!r} (known: mpse)")
+    if name in BASELINES:
+        return make_baseline(name, **options)
+    raise ValueError(f"unknown planner {name!r} (known: {', '.join(PLANNERS)})")
