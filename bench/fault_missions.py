@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sitl.testing import SitlProcess  # noqa: E402
-from tvpomdp_hil.mav.dialect import new_parser  # noqa: E402
+from tvpomdp_hil.mav.dialect import mavlink, new_parser  # noqa: E402
 from tvpomdp_hil.mcaplog import topics  # noqa: E402
 from tvpomdp_hil.mcaplog.reader import LogReader, decode_metadata_value  # noqa: E402
 from tvpomdp_hil.proxy.testing import ProxyProcess  # noqa: E402
@@ -125,6 +125,10 @@ class FaultRun:
     proxy_up: dict[str, int]
     raw_in_frames: int
     """Frames in the log's /mavlink/in (every frame the controller parsed)."""
+    raw_in_unknown: int
+    """Of those, frames with an id the dialect does not know. The link passes unknown ids on by design
+    (a newer dialect), and pymavlink cannot check their CRC (no CRC_EXTRA), so under corruption a frame
+    whose id bits were flipped lands in the raw log as ``UNKNOWN_<id>``; the vehicle ignores it."""
     proxy_intact_out: int
     """Intact frame copies the proxy wrote downstream (all message ids)."""
     stderr_tail: str
@@ -158,10 +162,12 @@ def fix_ledger(log: Path) -> tuple[FixLedger, dict[str, Any]]:
     reasons: Counter[str] = Counter()
     events: list[dict[str, Any]] = []
     raw_frames = 0
+    raw_unknown = 0
     t0_ns: int | None = None
     for rec in reader.records():
         if rec.topic == topics.MAVLINK_IN:
             raw_frames += 1
+            raw_unknown += _msg_id(rec.data) not in mavlink.mavlink_map
             if _msg_id(rec.data) == GPS_RAW_INT:
                 msg = parser.decode(bytearray(rec.data))
                 raw.append(int(msg.time_usec))
@@ -197,7 +203,8 @@ def fix_ledger(log: Path) -> tuple[FixLedger, dict[str, Any]]:
         led.before = len(raw)
         led.logged_not_received = led.logged
     meta = {name: {k: decode_metadata_value(v) for k, v in m.items()} for name, m in reader.metadata.items()}
-    return led, {"events": events, "raw_in_frames": raw_frames, "truncated": reader.truncated, "meta": meta,
+    return led, {"events": events, "raw_in_frames": raw_frames, "raw_in_unknown": raw_unknown,
+                 "truncated": reader.truncated, "meta": meta,
                  "t0_ns": t0_ns}
 
 
@@ -251,7 +258,7 @@ def run_profile(profile: Profile, workdir: Path, *, duration_s: float = 60.0, se
     if proc is None or proc.returncode != 0 or not summary:
         exceptions += 1 if exceptions == 0 else 0
     led, info = fix_ledger(log) if log.exists() else (FixLedger(), {"events": [], "raw_in_frames": 0,
-                                                                     "truncated": True, "meta": {}, "t0_ns": None})
+                                                                     "raw_in_unknown": 0, "truncated": True, "meta": {}, "t0_ns": None})
     led.proxy_delivered = int(stats["down"].get("unique_intact_out_by_msgid", {}).get(str(GPS_RAW_INT), 0))
     kinds = Counter(str(e["kind"]) for e in info["events"])
     t0_ns = info.get("t0_ns")
@@ -260,7 +267,7 @@ def run_profile(profile: Profile, workdir: Path, *, duration_s: float = 60.0, se
         profile.name, seed, k, duration_s, None if proc is None else proc.returncode, wall,
         str(summary.get("end_reason", "")), summary.get("waypoints_reached"), summary.get("waypoints_total"),
         summary.get("decisions"), exceptions, dict(kinds), lost_at, led, _counts(stats["down"]), _counts(stats["up"]),
-        int(info["raw_in_frames"]), sum(int(v) for v in stats["down"].get("intact_out_by_msgid", {}).values()),
+        int(info["raw_in_frames"]), int(info["raw_in_unknown"]), sum(int(v) for v in stats["down"].get("intact_out_by_msgid", {}).values()),
         stderr[-3000:], bool(info["truncated"]),
     )
 
@@ -316,7 +323,8 @@ def main() -> int:
         d = r.proxy_down
         print(f"  {r.profile} seed {r.seed}: down {d['frames_in']} in, {d['dropped']} lost, {d['outage_dropped']} in "
               f"outage, {d['corrupted']} corrupted, {d['frames_out']} out; up {r.proxy_up['frames_in']} in, "
-              f"{r.proxy_up['dropped']} lost; frames intact out {r.proxy_intact_out} vs in the log {r.raw_in_frames}; "
+              f"{r.proxy_up['dropped']} lost; frames intact out {r.proxy_intact_out} vs in the log {r.raw_in_frames} "
+              f"({r.raw_in_unknown} of unknown id: corrupted ids, CRC uncheckable); "
               f"fix window: last pre-arming fix at {_t(r.ledger.before_last_t_s)} s, first post-loop fix at "
               f"{_t(r.ledger.after_first_t_s)} s; events {dict(sorted(r.events.items()))}; link lost at "
               f"{[round(t, 1) for t in r.link_lost_at_s]} s")

@@ -390,7 +390,7 @@ def tracemalloc_growth(hours: float, workdir: Path, *, first_snapshot_h: float =
     total_b = sum(st.size for st in b.statistics("filename"))
     lines = [f"tracemalloc: traced Python memory {total_a / 2**20:.2f} MiB at {t_a / 3600:.2f} h -> "
              f"{total_b / 2**20:.2f} MiB at {t_b / 3600:.2f} h ({(total_b - total_a) / 2**10:+.0f} KiB); "
-             f"{result.end_reason}", "  largest growth by allocation site (innermost frame first):"]
+             f"{result.end_reason}", "  largest growth by traceback (outermost frame first; the allocation site is the last):"]
     for st in b.compare_to(a, "traceback")[:top]:
         if st.size_diff <= 0:
             continue

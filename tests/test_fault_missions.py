@@ -67,7 +67,9 @@ def test_mission_under_faults(name: str, workdir: Path) -> None:
     in_flight = 10 * r.speedup
     slack = in_flight + (0.05 * led.proxy_delivered if r.proxy_down["corrupted"] else 0)
     assert 0 <= led.proxy_delivered - led.received <= slack, ctx
-    assert 0 <= r.proxy_intact_out - r.raw_in_frames <= 10 * slack, ctx
+    # frames of every id likewise, leaving out the corrupted-id frames the link passes on as UNKNOWN_<id>
+    assert 0 <= r.proxy_intact_out - (r.raw_in_frames - r.raw_in_unknown) <= 10 * slack, ctx
+    assert r.raw_in_unknown == 0 or r.proxy_down["corrupted"] > 0, ctx
 
     down, up = r.proxy_down, r.proxy_up
     if name == "loss30":

@@ -13,6 +13,7 @@ from __future__ import annotations
 import importlib.util
 import statistics
 import sys
+import tracemalloc
 from pathlib import Path
 from types import ModuleType
 
@@ -24,6 +25,20 @@ RSS_GROWTH_MAX_MIB = 24.0
 LATENCY_FACTOR = 2.5
 LATENCY_SLACK_MS = 10.0
 WARMUP_S = 120.0
+
+
+LOG_GROWTH_BUG = (
+    "LogWriter memory grows with every flush, i.e. with wall time: tvpomdp_hil/mcaplog/writer.py flushes every "
+    "0.5 s by closing the open chunk (mcap Writer.flush -> __finalize_chunk), and mcap's Writer keeps one ChunkIndex "
+    "per chunk, with a message_index_offsets dict entry per channel, in its private __chunk_indices list until "
+    "finish() writes the summary (mcap/writer.py, __finalize_chunk: self.__chunk_indices.append). Measured ~1.5 KiB "
+    "per flush with the controller's 13 channels = ~11 MiB per hour of a real-time mission (6 h: ~65 MiB; the "
+    "lockstep soak flushes ~40x less often per simulated hour, hence only +2.3 MiB there). Fix: in LogWriter.__init__ "
+    "create the mcap Writer with use_chunking=False (records go straight to the file, flush() is a stream flush, "
+    "nothing is kept per flush: 0 B/flush measured; files are uncompressed, recover()/an offline rewrite can "
+    "compress and index them), or at least index_types=IndexType.CHUNK | IndexType.METADATA | IndexType.ATTACHMENT "
+    "(drops the per-chunk message-index dicts: ~400 B/flush, still unbounded)"
+)
 
 
 def _bench(name: str) -> ModuleType:
@@ -56,3 +71,32 @@ def test_short_soak_memory_and_latency_stay_flat(tmp_path: Path) -> None:
     a, b = statistics.median(lat_a), statistics.median(lat_b)
     assert b <= LATENCY_FACTOR * a + LATENCY_SLACK_MS, ctx
     print("\n" + ctx)
+
+
+@pytest.mark.xfail(strict=True, reason=LOG_GROWTH_BUG)
+@pytest.mark.timeout(120)
+def test_log_writer_memory_does_not_grow_with_flushes(tmp_path: Path) -> None:
+    """One wall-hour of a real-time mission is 7200 flushes (every 0.5 s); the writer's memory must stay flat."""
+    from tvpomdp_hil.mcaplog import topics
+    from tvpomdp_hil.mcaplog.writer import LogWriter
+
+    t = [0.0]
+    names = [*topics.ALL_TOPICS, "/track", "/truth/deviation"]
+    with LogWriter(tmp_path / "flushes.mcap", clock=lambda: t[0]) as log:
+        tracemalloc.start()
+        try:
+            before = 0
+            for i in range(7400):
+                if i == 200:  # channels registered, allocator warm
+                    before = tracemalloc.get_traced_memory()[0]
+                t_ns = i * 500_000_000
+                for name in names:
+                    if name in topics.RAW_TOPICS:
+                        log.write_mavlink("in" if name == topics.MAVLINK_IN else "out", b"\xfd" + bytes(20), t_ns)
+                    else:
+                        log.write(name, {"t_s": i * 0.5, "value": i}, t_ns)
+                t[0] += 0.5  # the next write flushes, as in the live loop
+            growth = tracemalloc.get_traced_memory()[0] - before
+        finally:
+            tracemalloc.stop()
+    assert growth <= 1 << 20, f"{growth / 1024:.0f} KiB over 7200 flushes ({growth / 7200:.0f} B per flush)"
