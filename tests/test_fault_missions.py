@@ -86,3 +86,25 @@ def test_mission_under_faults(name: str, workdir: Path) -> None:
         assert len(r.link_lost_at_s) == 1 and 5.0 < r.link_lost_at_s[0] < DURATION_S - 5.0, ctx
         assert r.events.get("commanding_suspended") == 1 and r.events.get("commanding_resumed") == 1, ctx
         assert r.events.get("link_restored") == 1, ctx
+
+
+SPEEDUP_TIMEOUT_BUG = (
+    "with run --speedup K the vehicle facade's command timeout (3 s) and retry (1 s) are vehicle time, i.e. 3/K and "
+    "1/K wall-s (tvpomdp_hil/session.py: Vehicle(link, clock=vehicle_clock) with the default command_timeout_s), "
+    "while link latency is wall time: at K=4 a 1 s round trip (500 ms each way) exceeds the 0.75 wall-s timeout, "
+    "so every COMMAND_ACK arrives too late - arming is retried ~33 times for 60 s and the run exits 2 ('COMMAND_ACK "
+    "for COMPONENT_ARM_DISARM: nothing within 3 s') although the SITL did arm (left armed in HOLD). Fix: in "
+    "session.run_mission build the Vehicle with command_timeout_s=3.0 * k and command_retry_s=1.0 * k (and "
+    "link_timeout_s=3.0 * k if link loss should also mean 3 s of wall silence), so waits for answers stay wall-time "
+    "bounded while setpoint and heartbeat periods keep scaling with the simulator"
+)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.xfail(strict=True, reason=SPEEDUP_TIMEOUT_BUG)
+def test_latency_500ms_at_speedup_4_still_flies(workdir: Path) -> None:
+    r = fm.run_profile(fm.Profile("latency500-k4", ("--latency", "500"), 4.0, "500 ms both ways at K=4"), workdir,
+                       duration_s=40.0, seed=3)
+    assert r.returncode == 0 and r.exceptions == 0, f"{r.end_reason!r}\n{r.stderr_tail[-600:]}"
+    assert r.completed
