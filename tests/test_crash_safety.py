@@ -42,19 +42,6 @@ SEED = 20261212
 MAX_KILL_DELAY_S = 4.0
 MAX_LOST_WALL_S = 1.0
 """The requirement: at most the last second of records is missing."""
-NO_MISSION = "no mission in the log's metadata"
-"""``replay``'s refusal of a log cut before set-up wrote the mission (the bug the xfail tests below show)."""
-NO_MISSION_BUG = (
-    "replay refuses a log that has no 'mission' metadata record (tvpomdp_hil/replay.py replay_log raises LogError), "
-    "and that record is only written in MissionController.prepare() after heartbeat, 3D fix and home "
-    "(tvpomdp_hil/controller.py), so a run killed - or failing - during set-up leaves a log replay cannot open. "
-    "Fix: write the built-in mission with the run metadata when the log is created (session.run_mission: "
-    "metadata['mission'] = mission_to_metadata(mission) unless options.mission_file; prepare() re-adds it once a "
-    "mission file is loaded), and in replay_log treat a missing mission as a log cut before set-up: summary with "
-    "zero fixes/decisions, truncated=True, truncation='cut before set-up (no mission)', instead of LogError"
-)
-
-
 class SimWatcher:
     """Reads a lockstep SITL link without sending; records (wall, sim time) whenever sim time grows."""
 
@@ -261,15 +248,8 @@ def test_every_sigkilled_log_replays(kill_runs: list[KillRun]) -> None:
     report = table(kill_runs)
     print("\n" + report)
     assert len(kill_runs) == RUNS
-    cut_before_setup = [r for r in kill_runs if r.replay_rc != 0 and NO_MISSION in r.replay_error]
-    if cut_before_setup:
-        print(f"replay refused {len(cut_before_setup)} log(s) cut before set-up (known bug, xfail below): "
-              f"runs {[r.index for r in cut_before_setup]}")
     for r in kill_runs:
         assert r.truncated, f"run {r.index}: a killed run's log has a footer?\n{report}"
-        if r in cut_before_setup:
-            assert r.phase.startswith("set-up"), f"run {r.index}\n{report}"  # only ever before the mission
-            continue
         assert r.replay_rc == 0, f"run {r.index}: replay failed: {r.replay_error}\n{report}"
         assert r.replay.get("truncated") is True, f"run {r.index}\n{report}"
 
@@ -284,7 +264,6 @@ def test_at_most_the_last_second_is_lost(kill_runs: list[KillRun]) -> None:
     assert sum(r.phase.startswith("mission") for r in kill_runs) >= RUNS // 2, report  # most kills in flight
 
 
-@pytest.mark.xfail(strict=True, reason=NO_MISSION_BUG)
 @pytest.mark.timeout(120)
 def test_log_killed_during_setup_replays(tmp_path: Path) -> None:
     """Killed while waiting for a GPS fix (the SITL has none): the log exists, replay must open it."""
@@ -311,7 +290,6 @@ def test_log_killed_during_setup_replays(tmp_path: Path) -> None:
     assert json.loads(out.stdout)["truncated"] is True
 
 
-@pytest.mark.xfail(strict=True, reason=NO_MISSION_BUG)
 @pytest.mark.timeout(120)
 def test_log_of_a_run_that_failed_setup_replays(tmp_path: Path) -> None:
     """No GPS at all: the run gives up after 60 vehicle-s (exit 2, log closed); replay must still open its log."""

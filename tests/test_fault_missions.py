@@ -88,21 +88,12 @@ def test_mission_under_faults(name: str, workdir: Path) -> None:
         assert r.events.get("link_restored") == 1, ctx
 
 
-SPEEDUP_TIMEOUT_BUG = (
-    "with run --speedup K the vehicle facade's command timeout (3 s) and retry (1 s) are vehicle time, i.e. 3/K and "
-    "1/K wall-s (tvpomdp_hil/session.py: Vehicle(link, clock=vehicle_clock) with the default command_timeout_s), "
-    "while link latency is wall time: at K=4 a 1 s round trip (500 ms each way) exceeds the 0.75 wall-s timeout, "
-    "so every COMMAND_ACK arrives too late - arming is retried ~33 times for 60 s and the run exits 2 ('COMMAND_ACK "
-    "for COMPONENT_ARM_DISARM: nothing within 3 s') although the SITL did arm (left armed in HOLD). Fix: in "
-    "session.run_mission build the Vehicle with command_timeout_s=3.0 * k and command_retry_s=1.0 * k (and "
-    "link_timeout_s=3.0 * k if link loss should also mean 3 s of wall silence), so waits for answers stay wall-time "
-    "bounded while setpoint and heartbeat periods keep scaling with the simulator"
-)
+# Regression: at --speedup K a command's ACK timeout must stay in wall time (a 500 ms link at K=4
+# once made every COMMAND_ACK "late"); session.run_mission scales the vehicle's command timeouts by K.
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=True, reason=SPEEDUP_TIMEOUT_BUG)
 def test_latency_500ms_at_speedup_4_still_flies(workdir: Path) -> None:
     r = fm.run_profile(fm.Profile("latency500-k4", ("--latency", "500"), 4.0, "500 ms both ways at K=4"), workdir,
                        duration_s=40.0, seed=3)

@@ -27,18 +27,8 @@ LATENCY_SLACK_MS = 10.0
 WARMUP_S = 120.0
 
 
-LOG_GROWTH_BUG = (
-    "LogWriter memory grows with every flush, i.e. with wall time: tvpomdp_hil/mcaplog/writer.py flushes every "
-    "0.5 s by closing the open chunk (mcap Writer.flush -> __finalize_chunk), and mcap's Writer keeps one ChunkIndex "
-    "per chunk, with a message_index_offsets dict entry per channel, in its private __chunk_indices list until "
-    "finish() writes the summary (mcap/writer.py, __finalize_chunk: self.__chunk_indices.append). Measured ~1.5 KiB "
-    "per flush with the controller's 13 channels = ~11 MiB per hour of a real-time mission (6 h: ~65 MiB; the "
-    "lockstep soak flushes ~40x less often per simulated hour, hence only +2.3 MiB there). Fix: in LogWriter.__init__ "
-    "create the mcap Writer with use_chunking=False (records go straight to the file, flush() is a stream flush, "
-    "nothing is kept per flush: 0 B/flush measured; files are uncompressed, recover()/an offline rewrite can "
-    "compress and index them), or at least index_types=IndexType.CHUNK | IndexType.METADATA | IndexType.ATTACHMENT "
-    "(drops the per-chunk message-index dicts: ~400 B/flush, still unbounded)"
-)
+# Regression: a chunked MCAP writer keeps one ChunkIndex per flushed chunk until finish(), ~1.5 KiB per
+# 0.5 s flush (~11 MiB per real-time hour); the LogWriter is unchunked for that reason.
 
 
 def _bench(name: str) -> ModuleType:
@@ -73,7 +63,6 @@ def test_short_soak_memory_and_latency_stay_flat(tmp_path: Path) -> None:
     print("\n" + ctx)
 
 
-@pytest.mark.xfail(strict=True, reason=LOG_GROWTH_BUG)
 @pytest.mark.timeout(120)
 def test_log_writer_memory_does_not_grow_with_flushes(tmp_path: Path) -> None:
     """One wall-hour of a real-time mission is 7200 flushes (every 0.5 s); the writer's memory must stay flat."""

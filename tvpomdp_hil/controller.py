@@ -334,7 +334,8 @@ class MissionController:
         if self.mission_loader is not None:
             self.brain.set_mission(self.mission_loader(self.origin))
         self.metrics = RunMetrics(self.brain.mission, self.brain.profile.reward, self.origin)
-        self.log.add_metadata("mission", mission_to_metadata(self.brain.mission))
+        if self.mission_loader is not None:
+            self.log.add_metadata("mission", mission_to_metadata(self.brain.mission))
         self.log.add_metadata("origin", {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m})
         rates = {
             mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: self.brain.profile.gps.rate_hz,

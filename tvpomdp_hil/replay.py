@@ -69,7 +69,7 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
     meta = _meta(reader)
     profile = _profile_from_log(meta, source)
     if "mission" not in meta:
-        raise LogError(f"{source}: no mission in the log's metadata")
+        return _before_setup(source, reader, meta, profile), ReplaySeries()
     mission: Mission = mission_from_metadata(meta["mission"])
     origin = None
     if "origin" in meta:
@@ -124,6 +124,23 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
             name: {"mae": float(np.mean(err)) if err else None, "decisions": len(err)} for name, err in offline_err.items()
         }
     return summary, series
+
+
+def _before_setup(source: str, reader: LogReader, meta: dict[str, dict[str, Any]], profile: VehicleProfile) -> dict[str, Any]:
+    """The figures of a log that ends before the mission was known (killed, or set-up failed)."""
+    run = meta.get("run", {})
+    summary: dict[str, Any] = {
+        "mae": None, "waypoints_reached": 0, "waypoints_total": 0, "goal_reached": False, "cost": 0.0,
+        "reward": 0.0, "unsafe_steps": 0, "scored_on": "estimate", "decisions": 0,
+        "decision_latency_ms_p50": None, "decision_latency_ms_p99": None, "fixes": 0, "fixes_rejected": 0,
+        "duration_s": 0.0, "truncated": True, "log": source, "messages_read": reader.messages_read,
+        "vehicle": profile.name, "scenario": run.get("scenario", ""), "planner": run.get("planner", ""),
+        "estimator": run.get("estimator", ""), "note": "the log ends before the mission was set up",
+    }
+    if "summary" in meta:
+        summary["end_reason"] = meta["summary"].get("end_reason", "")
+        summary["truncated"] = reader.truncated
+    return summary
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -86,6 +86,9 @@ def run_mission(
         "profile_source": profile.source,
         "settings": json.dumps(asdict(s)),
         "mission_file": options.mission_file or "",
+        # a built-in mission is known before connecting: a run killed during set-up still replays
+        # (a mission file, relative to home, is written once home is known)
+        **({} if options.mission_file else {"mission": mission_to_metadata(mission)}),
         **options.extra_metadata,
     }
     link = connect(options.connect_url, source_system=options.gcs_sysid, signing_key=options.signing_key,
@@ -96,7 +99,10 @@ def run_mission(
     def vehicle_clock() -> float:  # vehicle seconds when the SITL runs K times faster than the wall
         return (time.monotonic() - t_start) * k
 
-    vehicle = Vehicle(link, clock=vehicle_clock, lockstep=options.lockstep)
+    # the vehicle's timers run on vehicle time, but a command's round trip is wall time: at K times
+    # real time a 3 s ACK timeout would be 3/K s of wall time, too short for a slow radio link
+    vehicle = Vehicle(link, clock=vehicle_clock, lockstep=options.lockstep,
+                      command_timeout_s=3.0 * k, command_retry_s=1.0 * k)
     try:
         log = LogWriter(log_path, metadata=metadata)
     except Exception:

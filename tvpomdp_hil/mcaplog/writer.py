@@ -114,6 +114,7 @@ class LogWriter:
         fsync: bool = False,
         chunk_size: int = 512 * 1024,
         compression: str = "zstd",
+        chunked: bool = False,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not flush_interval_s > 0:
@@ -138,7 +139,13 @@ class LogWriter:
             self.path = None
             self._stream = path_or_stream
             self._owns_stream = False
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=compression_type)
+        # Unchunked by default: mcap keeps one ChunkIndex per finished chunk until finish(), and a
+        # crash-safe writer finishes a chunk at every flush (2 per second), so a chunked log's memory
+        # grows by ~11 MiB per hour of a real-time mission. Unchunked records are written as they
+        # come (no chunk to lose on a crash) at the price of no compression; ``chunked=True`` restores
+        # compressed chunks for short runs.
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=compression_type,
+                              use_chunking=chunked)
         from tvpomdp_hil import __version__
 
         self._writer.start(profile=PROFILE, library=f"tvpomdp-hil/{__version__}")
