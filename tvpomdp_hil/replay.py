@@ -149,6 +149,20 @@ def _same(a: Any, b: Any) -> bool:
     return a == b
 
 
+def draw_mission(ax: Any, mission: Mission) -> None:
+    """Waypoints, the goal, and the edges of ``H_safe`` for corridor missions, on a matplotlib axis."""
+    wp = mission.waypoints
+    ax.plot(wp[:, 0], wp[:, 1], "k.-", lw=0.6, ms=3, label="waypoints")
+    ax.plot(*wp[-1], "b*", ms=12, label="goal")
+    if mission.corridor_centerline is not None:
+        c = mission.corridor_centerline
+        d = np.gradient(c, axis=0)
+        nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
+        for sgn in (-1, 1):
+            edge = c + sgn * mission.corridor_half_width_m * nrm
+            ax.plot(edge[:, 0], edge[:, 1], "c-", lw=1.2)
+
+
 def plot_replay(series: ReplaySeries, mission: Mission | None, out: str | Path, title: str = "") -> Path:
     """Trajectory (true and estimated, waypoints) and ``T̂_t`` against ``T_t`` (the paper's Fig. 5 kind)."""
     import matplotlib
@@ -158,16 +172,7 @@ def plot_replay(series: ReplaySeries, mission: Mission | None, out: str | Path, 
 
     fig, (ax_xy, ax_t) = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1.3, 1]})
     if mission is not None:
-        wp = mission.waypoints
-        ax_xy.plot(wp[:, 0], wp[:, 1], "k.-", lw=0.6, ms=3, label="waypoints")
-        ax_xy.plot(*wp[-1], "b*", ms=12, label="goal")
-        if mission.corridor_centerline is not None:
-            c = mission.corridor_centerline
-            d = np.gradient(c, axis=0)
-            nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
-            for sgn in (-1, 1):
-                edge = c + sgn * mission.corridor_half_width_m * nrm
-                ax_xy.plot(edge[:, 0], edge[:, 1], "c-", lw=1.2)
+        draw_mission(ax_xy, mission)
     if series.truth_xy:
         tx = np.array(series.truth_xy)
         ax_xy.plot(tx[:, 0], tx[:, 1], "r-", lw=1.2, label="true track")

@@ -14,8 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..missions import Mission
-from ..replay import ReplaySeries, plot_replay
+from ..replay import ReplaySeries, draw_mission, plot_replay
 from ..scenarios import load_scenario
 from .spec import PLANNER_LABELS
 
@@ -27,19 +26,6 @@ def _series(row: dict[str, Any]) -> ReplaySeries:
     s["truth_xy"] = [tuple(p) for p in s.get("truth_xy", [])]
     s["track_xy"] = [tuple(p) for p in s.get("track_xy", [])]
     return ReplaySeries(**s)
-
-
-def _draw_mission(ax: Any, mission: Mission) -> None:
-    wp = mission.waypoints
-    ax.plot(wp[:, 0], wp[:, 1], "k.-", lw=0.6, ms=3, label="waypoints")
-    ax.plot(*wp[-1], "b*", ms=12, label="goal")
-    if mission.corridor_centerline is not None:
-        c = mission.corridor_centerline
-        d = np.gradient(c, axis=0)
-        nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
-        for sgn in (-1, 1):
-            edge = c + sgn * mission.corridor_half_width_m * nrm
-            ax.plot(edge[:, 0], edge[:, 1], "c-", lw=1.2)
 
 
 def _on_grid(runs: list[ReplaySeries]) -> tuple[np.ndarray, np.ndarray]:
@@ -93,7 +79,7 @@ def plot_scenario(rows: list[dict[str, Any]], scenario: str, source: str, planne
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(9, 6))
-    _draw_mission(ax, mission)
+    draw_mission(ax, mission)
     for p, rs in ok.items():
         s = _series(rs[0])
         xy = np.array(s.truth_xy or s.track_xy, dtype=float).reshape(-1, 2)
