@@ -44,14 +44,14 @@ def sample_frames() -> dict[str, bytes]:
     }
 
 
-def run(cycles: int, compression: str, path: str) -> tuple[float, int, list[float]]:
+def run(cycles: int, compression: str, path: str, chunked: bool = False) -> tuple[float, int, list[float]]:
     frames = sample_frames()
     weights = [1.0 / 20] * 20
     per_cycle: list[float] = []
     records = 0
     sim = {"t": 0.0}  # mission time: the writer flushes every 0.5 s of it, i.e. every 5 cycles, as live
     t0 = time.perf_counter()
-    with LogWriter(path, metadata={"bench": "bench_log", "cycles": cycles}, compression=compression,
+    with LogWriter(path, metadata={"bench": "bench_log", "cycles": cycles}, compression=compression, chunked=chunked,
                    clock=lambda: sim["t"]) as w:
         for i in range(cycles):
             sim["t"] = i * LOOP_PERIOD_S
@@ -88,17 +88,19 @@ def run(cycles: int, compression: str, path: str) -> tuple[float, int, list[floa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=6000, help="control cycles (6000 = a 10-minute mission)")
-    ap.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
+    ap.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"],
+                    help="chunk compression; only with --chunked (the controller's logs are unchunked)")
+    ap.add_argument("--chunked", action="store_true", help="chunked, compressed MCAP instead of the default")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "bench.mcap")
-        total, records, per_cycle = run(args.cycles, args.compression, path)
+        total, records, per_cycle = run(args.cycles, args.compression, path, args.chunked)
         size = os.path.getsize(path)
     mean_cycle = statistics.fmean(per_cycle)
     p99_cycle = sorted(per_cycle)[int(0.99 * (len(per_cycle) - 1))]
     per_record_us = total / records * 1e6
     print(f"cycles {args.cycles}  records {records} ({records / args.cycles:.1f}/cycle)  "
-          f"file {size / 1e6:.2f} MB ({args.compression})")
+          f"file {size / 1e6:.2f} MB ({args.compression if args.chunked else 'unchunked, uncompressed'})")
     print(f"per record           {per_record_us:7.2f} us   (total {total:.3f} s incl. flushes and close)")
     print(f"per cycle, mean      {mean_cycle * 1e3:7.3f} ms   = {100 * mean_cycle / LOOP_PERIOD_S:5.2f} % "
           f"of the {LOOP_PERIOD_S * 1e3:.0f} ms loop")

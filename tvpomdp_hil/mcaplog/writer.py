@@ -142,8 +142,8 @@ class LogWriter:
         # Unchunked by default: mcap keeps one ChunkIndex per finished chunk until finish(), and a
         # crash-safe writer finishes a chunk at every flush (2 per second), so a chunked log's memory
         # grows by ~11 MiB per hour of a real-time mission. Unchunked records are written as they
-        # come (no chunk to lose on a crash) at the price of no compression; ``chunked=True`` restores
-        # compressed chunks for short runs.
+        # come (no chunk to lose on a crash) at the price of no compression: ``compression`` applies
+        # only with ``chunked=True``, which restores compressed chunks for short runs.
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=compression_type,
                               use_chunking=chunked)
         from tvpomdp_hil import __version__
