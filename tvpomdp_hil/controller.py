@@ -133,7 +133,6 @@ class MissionBrain:
         self.belief: GridBelief | None = None
         self.set_mission(mission)
         self._recent: deque[tuple[float, float, float]] = deque()
-        self._last_fix_t: float | None = None
         self.position: tuple[float, float] | None = None
         self.next_decision_t: float | None = None
         self._last_action: int | None = None
@@ -159,7 +158,6 @@ class MissionBrain:
         self._recent.append((t_s, east_m, north_m))
         while self._recent and self._recent[0][0] < t_s - self.settings.belief_fix_window_s:
             self._recent.popleft()
-        self._last_fix_t = t_s
         if self.next_decision_t is None:
             # decision k falls at k·step of mission time (the disturbance periods of a simulator, and
             # the natural clock of a real one, start at arming), at the first fix at or past it
