@@ -21,11 +21,9 @@ import argparse
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -34,9 +32,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from sitl.testing import SitlProcess  # noqa: E402
+from sitl.testing import SimWatcher, SitlProcess  # noqa: E402
 from tvpomdp_hil.mcaplog import topics  # noqa: E402
 from tvpomdp_hil.mcaplog.reader import LogReader  # noqa: E402
 
@@ -107,47 +104,6 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
-class SimClockWatcher:
-    """Reads one SITL TCP link passively and keeps the largest ``time_boot_ms`` seen (simulated time)."""
-
-    def __init__(self, port: int) -> None:
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
-        self.sock.settimeout(0.5)
-        self.mav = mavlink.MAVLink(None, 250, 190)
-        self.mav.robust_parsing = True
-        self.boot_ms = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    @property
-    def sim_s(self) -> float:
-        return self.boot_ms / 1000.0
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(1 << 16)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if not data:
-                return
-            for m in self.mav.parse_buffer(data) or []:
-                ms = getattr(m, "time_boot_ms", None)
-                if isinstance(ms, int) and ms > self.boot_ms:
-                    self.boot_ms = ms
-
-    def close(self) -> None:
-        self._stop.set()
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-        self._thread.join(2.0)
-
-
 @dataclass
 class Sample:
     wall_s: float
@@ -188,12 +144,12 @@ def run_soak(hours: float, workdir: Path, *, sample_s: float = 5.0, seed: int = 
                  "--max-wall-s", str(wall_limit + 60), "--link", "tcpin:127.0.0.1:0", "--link", "tcpin:127.0.0.1:0"]
     samples: list[Sample] = []
     proc: subprocess.Popen[str] | None = None
-    watcher: SimClockWatcher | None = None
+    watcher: SimWatcher | None = None
     err_path = workdir / "controller.stderr"
     with SitlProcess(sitl_args) as sitl, open(err_path, "w+", encoding="utf-8") as err:
         try:
             watch_port = int(sitl.links[1].rsplit(":", 1)[1])
-            watcher = SimClockWatcher(watch_port)
+            watcher = SimWatcher(watch_port)
             cmd = [CLI, "run", "--connect", sitl.tcp_url, "--scenario", str(scenario), "--lockstep", "--yes",
                    "--json", "--log", str(log), "--duration", str(duration), "--seed", str(seed)]
             t0 = time.monotonic()

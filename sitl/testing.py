@@ -11,6 +11,7 @@ ground station (imported lazily: the SITL process itself never loads ``mavutil``
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -202,3 +203,60 @@ class Gcs:
 
     def velocity(self, vn: float, ve: float, mask: int = 0x0DE7) -> None:
         self.m.mav.set_position_target_local_ned_send(0, self.target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
+
+
+class SimWatcher:
+    """Reads one SITL TCP link without sending; records (wall, sim time) whenever simulated time grows.
+
+    In lockstep the SITL's clock moves only when the controller asks, so this is the controller's
+    progress on the wall clock (crash-safety tests, soak benches).
+    """
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+        self.sock.settimeout(0.2)
+        self.mav = mavlink.MAVLink(None, 250, 190)
+        self.mav.robust_parsing = True
+        self.history: list[tuple[float, float]] = []
+        self.sim_s = -1.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(1 << 16)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            now = time.monotonic()
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "GPS_RAW_INT":
+                    s = m.time_usec / 1e6
+                else:
+                    ms = getattr(m, "time_boot_ms", None)
+                    if not isinstance(ms, int):
+                        continue
+                    s = ms / 1e3
+                if s > self.sim_s:
+                    self.sim_s = s
+                    self.history.append((now, s))
+
+    def wall_at(self, sim_s: float) -> float | None:
+        """Wall time at which the SITL's clock was first seen at or past ``sim_s``."""
+        for wall, s in self.history:
+            if s >= sim_s - 1e-6:
+                return wall
+        return None
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        self._thread.join(2.0)

@@ -20,18 +20,15 @@ import os
 import random
 import re
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from sitl.testing import SitlProcess
-from tvpomdp_hil.mav.dialect import new_parser
+from sitl.testing import SimWatcher, SitlProcess
 from tvpomdp_hil.mcaplog import topics
 from tvpomdp_hil.mcaplog.reader import LogReader
 
@@ -42,58 +39,6 @@ SEED = 20261212
 MAX_KILL_DELAY_S = 4.0
 MAX_LOST_WALL_S = 1.0
 """The requirement: at most the last second of records is missing."""
-class SimWatcher:
-    """Reads a lockstep SITL link without sending; records (wall, sim time) whenever sim time grows."""
-
-    def __init__(self, port: int) -> None:
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
-        self.sock.settimeout(0.2)
-        self.mav = new_parser(250, 190)
-        self.history: list[tuple[float, float]] = []
-        self.sim_s = -1.0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(1 << 16)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if not data:
-                return
-            now = time.monotonic()
-            for m in self.mav.parse_buffer(data) or []:
-                if m.get_type() == "GPS_RAW_INT":
-                    s = m.time_usec / 1e6
-                else:
-                    ms = getattr(m, "time_boot_ms", None)
-                    if not isinstance(ms, int):
-                        continue
-                    s = ms / 1e3
-                if s > self.sim_s:
-                    self.sim_s = s
-                    self.history.append((now, s))
-
-    def wall_at(self, sim_s: float) -> float | None:
-        """Wall time at which the SITL's clock was first seen at or past ``sim_s``."""
-        for wall, s in self.history:
-            if s >= sim_s - 1e-6:
-                return wall
-        return None
-
-    def close(self) -> None:
-        self._stop.set()
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-        self._thread.join(2.0)
-
-
 @dataclass
 class KillRun:
     index: int
