@@ -10,12 +10,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
-import signal
 import sys
 from collections.abc import Sequence
 from types import ModuleType
 
-from . import __version__, commands
+from . import __version__, commands, interrupts
 from .errors import TvpomdpError
 
 
@@ -42,19 +41,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _terminate(signum: int, frame: object) -> None:
-    """SIGTERM ends a verb like Ctrl-C: a mission stops commanding, holds and closes its log."""
-    raise KeyboardInterrupt
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
-    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-        signal.signal(signal.SIGTERM, _terminate)
+    # SIGTERM ends a verb like Ctrl-C (a mission stops commanding, holds and closes its log), and
+    # neither ever lands in the middle of a log record (see interrupts)
+    interrupts.install()
     try:
         return int(args._run(args) or 0)
     except TvpomdpError as e:

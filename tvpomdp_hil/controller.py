@@ -39,6 +39,7 @@ from .errors import CommandRefused, TvpomdpError, WaitTimeout
 from .estimation import make_estimator
 from .evidence import CourseEvidence, EvidenceConfig
 from .geodesy import GeoOrigin
+from .interrupts import critical
 from .mav import codec
 from .mav.dialect import mavlink
 from .mav.vehicle import EventKind, Setpoint, Vehicle
@@ -305,9 +306,13 @@ class MissionController:
         return self._vehicle_ns
 
     def emit(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Log one record and score it: the replayer feeds the same records to the same metrics."""
-        self.log.write(topic, data, t_ns)
-        self.metrics.on_record(topic, data, t_ns)
+        """Log one record and score it: the replayer feeds the same records to the same metrics.
+
+        One critical section, so a Ctrl-C cannot log a record without scoring it (or the reverse).
+        """
+        with critical:
+            self.log.write(topic, data, t_ns)
+            self.metrics.on_record(topic, data, t_ns)
 
     def _raw_tap(self, frame: Any) -> None:
         self.log.write_mavlink(frame.direction, frame.data, self._now_ns())

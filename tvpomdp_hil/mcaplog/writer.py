@@ -31,6 +31,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from tvpomdp_hil.errors import LogError
+from tvpomdp_hil.interrupts import critical
 from tvpomdp_hil.mcaplog import schemas
 from tvpomdp_hil.mcaplog.topics import MAVLINK_ENCODING, MAVLINK_IN, MAVLINK_OUT
 
@@ -172,7 +173,9 @@ class LogWriter:
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
         """An MCAP metadata record; non-string values are stored as JSON text."""
         self._require_open()
-        self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
+        record = {str(k): _metadata_value(v) for k, v in values.items()}
+        with critical:
+            self._writer.add_metadata(name, record)
 
     # ------------------------------------------------------------------ channels
     def _schema_id(self, name: str, schema: Mapping[str, Any] | None) -> int:
@@ -229,19 +232,20 @@ class LogWriter:
         """Write one JSON message (dict, dataclass, numpy values welcome)."""
         self._require_open()
         t = _check_log_time(log_time_ns, topic)
-        cid = self._json_channel(topic, schema_name, schema)
         try:
             data = encode_json(obj)
         except TypeError as exc:
             raise LogError(f"{topic}: {exc}") from exc
-        self._add(topic, cid, t, data, publish_time_ns)
+        with critical:  # a schema, a channel and a message: whole records or none (see interrupts)
+            self._add(topic, self._json_channel(topic, schema_name, schema), t, data, publish_time_ns)
 
     def write_raw(self, topic: str, data: bytes, log_time_ns: int, *, encoding: str = MAVLINK_ENCODING,
                   publish_time_ns: int | None = None) -> None:
         """Write bytes on a schemaless channel (raw MAVLink frames by default)."""
         self._require_open()
         t = _check_log_time(log_time_ns, topic)
-        self._add(topic, self._raw_channel(topic, encoding), t, bytes(data), publish_time_ns)
+        with critical:
+            self._add(topic, self._raw_channel(topic, encoding), t, bytes(data), publish_time_ns)
 
     def write_mavlink(self, direction: str, frame: bytes, log_time_ns: int) -> None:
         """A raw MAVLink frame on ``/mavlink/in`` or ``/mavlink/out``."""
@@ -283,10 +287,11 @@ class LogWriter:
         """Close the open chunk and push everything to the OS (and disk with ``fsync``)."""
         self._require_open()
         try:
-            self._writer.flush()
-            self._stream.flush()
-            if self.fsync and hasattr(self._stream, "fileno"):
-                os.fsync(self._stream.fileno())
+            with critical:
+                self._writer.flush()
+                self._stream.flush()
+                if self.fsync and hasattr(self._stream, "fileno"):
+                    os.fsync(self._stream.fileno())
         except OSError as exc:
             raise LogError(f"cannot write log {self.path or self._stream}: {exc}") from exc
         self._last_flush_s = self._clock()
@@ -295,15 +300,16 @@ class LogWriter:
         """Write the summary and footer, and close the file if we opened it."""
         if self._closed:
             return
-        try:
-            self._writer.finish()
-            self._stream.flush()
-            if self.fsync and hasattr(self._stream, "fileno"):
-                os.fsync(self._stream.fileno())
-        finally:
-            self._closed = True
-            if self._owns_stream:
-                self._stream.close()
+        with critical:  # a Ctrl-C during close still gets the whole footer
+            try:
+                self._writer.finish()
+                self._stream.flush()
+                if self.fsync and hasattr(self._stream, "fileno"):
+                    os.fsync(self._stream.fileno())
+            finally:
+                self._closed = True
+                if self._owns_stream:
+                    self._stream.close()
 
     @property
     def closed(self) -> bool:
