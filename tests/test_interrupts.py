@@ -22,12 +22,15 @@ from tvpomdp_hil.mcaplog.writer import LogWriter
 
 @pytest.fixture
 def deferring() -> Iterator[None]:
-    previous = interrupts.install()
-    assert signal.SIGTERM in previous, "SIGTERM was not at its default handler"
+    """The deferring handlers installed from the defaults (whatever earlier tests left behind)."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
+        assert set(interrupts.install()) == {signal.SIGINT, signal.SIGTERM}
         yield
     finally:
-        interrupts.restore(previous)
+        interrupts.restore(saved)
 
 
 def _raise_sigterm_inside_next_record() -> None:

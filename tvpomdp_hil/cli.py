@@ -49,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     # SIGTERM ends a verb like Ctrl-C (a mission stops commanding, holds and closes its log), and
     # neither ever lands in the middle of a log record (see interrupts)
-    interrupts.install()
+    previous_handlers = interrupts.install()
     try:
         return int(args._run(args) or 0)
     except TvpomdpError as e:
@@ -58,6 +58,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"tvpomdp-hil {args.verb}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        interrupts.restore(previous_handlers)  # main() may be called in-process (tests, notebooks)
 
 
 if __name__ == "__main__":  # pragma: no cover
