@@ -193,7 +193,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
     progress = MissionProgress(next_index=1)
     beta = reference_bearing(m, progress)
     b0 = GridBelief.from_fix(tm, np.asarray(start, float), 0.05, 8.0, beta)
-    lay = pl._layout_for(b0, progress, beta)
+    lay = pl.layout_for(b0, progress, beta)
     g = lay.grid
     fi = g.fractional_index(g.frame.to_frame(np.asarray(start, float)))
     i0, j0 = int(round(fi[0])), int(round(fi[1]))

@@ -150,9 +150,9 @@ class _GridPlanning:
         self.pw = self.nc + 2 * self.margin
         self.P = (self.na + 2 * self.margin) * self.pw
         self.S = self.na * self.nc
-        self.interior = m._interior
+        self.interior = m.interior
         self.deep = m.deep  # profile indices, rows of the layout's deep rewards
-        self.deeper_rows = m._deeper_rows  # rows of the deep set kept further down
+        self.deeper_rows = m.deeper_rows  # rows of the deep set kept further down
         tm_deep = m.tm_deep
         self.N_ops = _action_operators([tm_deep.nominal[a] for a in self.deep], self.na, self.nc, self.margin)
         self.D_ops = _action_operators(
@@ -199,16 +199,16 @@ class _GridPlanning:
     def _finished(self, belief: GridBelief, progress: MissionProgress) -> Decision | None:
         beta = reference_bearing(self.mission, progress, belief.mean_enu)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
-            a = self.profile.actions[self._inner._stop]
+            a = self.profile.actions[self._inner.stop_action]
             return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
         return None
 
     def _context(self, belief: GridBelief, progress: MissionProgress, T_seq: np.ndarray) -> _Context:
         m = self._inner
         beta = reference_bearing(self.mission, progress, belief.mean_enu)
-        lay = m._layout_for(belief, progress, beta)
+        lay = m.layout_for(belief, progress, beta)
         b = belief.resampled(lay.grid).ravel()
-        cells, weights = m._support(b)
+        cells, weights = m.support(b)
         g = lay.grid
         mg = self.margin
         padded = Grid(
@@ -257,7 +257,7 @@ class _GridPlanning:
         if wps.shape[0] == 0:
             target = np.tile([uv[:, 0].max() + 1.0, 0.0], (uv.shape[0], 1))
         else:
-            ahead = wps[None, :, 0] > uv[:, :1] + 0.75 * self._inner._step_len
+            ahead = wps[None, :, 0] > uv[:, :1] + 0.75 * self._inner.step_len_m
             j = np.where(ahead.any(axis=1), np.argmax(ahead, axis=1), wps.shape[0] - 1)
             target = wps[j]
         d = target - uv
@@ -273,7 +273,7 @@ class _GridPlanning:
         cols = cells % self.nc
         urows, rinv = np.unique(rows, return_inverse=True)
         A = len(self.profile.actions)
-        disp, row, weight = m._root_outcomes
+        disp, row, weight = m.root_outcomes
         r_all = waypoint_crossing_rewards(
             urows,
             grid,
@@ -353,7 +353,7 @@ class DTPOMDPPlanner(_GridPlanning):
         key = (progress.next_index,)
         if ep is not None and ep.n0 < n < ep.n0 + self.H and ep.key == key and self._inside(ep.ctx, belief):
             j = n - ep.n0
-            cells, w = self._inner._support(belief.resampled(ep.ctx.lay.grid).ravel())
+            cells, w = self._inner.support(belief.resampled(ep.ctx.lay.grid).ravel())
             rows = self._deep_rows_at(j)
             q = ep.Q[j][:, cells] @ w
             i = int(np.argmax(q))
@@ -364,7 +364,7 @@ class DTPOMDPPlanner(_GridPlanning):
         ctx = self._context(belief, progress, T_seq)
         _, Q = self._layered_values(ctx)
         self._epoch = _Epoch(n, key, ctx, Q)
-        q = self._inner._root_q(ctx.lay, ctx.cells, ctx.weights, T_seq)
+        q = self._inner.root_q(ctx.lay, ctx.cells, ctx.weights, T_seq)
         best = int(np.argmax(q))
         return self._decision(ctx, best, float(q[best]), q, {"layer": 0, "epoch_start_step": n})
 
@@ -545,7 +545,7 @@ class TAPBVIPlanner(_GridPlanning):
                 backed += 1
             G_next = np.array(G)
         root_start = self.clock() if self.clock is not None else 0.0
-        q = self._root_q(ctx, b0, G_next)
+        q = self.root_q(ctx, b0, G_next)
         if self.clock is not None:
             self._root_cost_s = self.clock() - root_start
         best = int(np.argmax(q))
@@ -577,7 +577,7 @@ class TAPBVIPlanner(_GridPlanning):
             layers.append(self._farthest(cands, self.points_per_layer))
         return layers
 
-    def _root_q(self, ctx: _Context, b0: np.ndarray, G1: np.ndarray) -> np.ndarray:
+    def root_q(self, ctx: _Context, b0: np.ndarray, G1: np.ndarray) -> np.ndarray:
         lay = ctx.lay
         T = float(ctx.T_seq[0])
         rn, rd = self._root_rewards(ctx, ctx.cells)

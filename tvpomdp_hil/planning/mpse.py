@@ -27,7 +27,7 @@ from ..progress import MissionProgress
 from .base import Decision, reference_bearing
 from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
 
-__all__ = ["MPSEPlanner", "T_schedule"]
+__all__ = ["LocalLayout", "MPSEPlanner", "T_schedule"]
 
 
 def _wrap(a: float) -> float:
@@ -164,7 +164,7 @@ def _padded_stencil_arrays(stencils: list[Stencil], pw: int) -> tuple[np.ndarray
 
 
 @dataclass
-class _Layout:
+class LocalLayout:
     """Everything of one decision that depends on the grid's placement and progress but not on ``T``."""
 
     key: tuple
@@ -191,6 +191,12 @@ class MPSEPlanner:
     ``n_quad`` / ``n_quad_deep`` (bins of the deviation quadrature of kernels and waypoint rewards
     at the root / below it; the two clip masses come on top),
     ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum).
+
+    The local model is public after :meth:`reset`, because the explicit-POMDP baselines
+    (:mod:`tvpomdp_hil.planning.baselines`) plan on exactly the same one: the kernels ``tm`` /
+    ``tm_deep``, the action subsets ``deep`` and ``deeper_rows``, the padded grid's ``interior``,
+    ``root_outcomes``, ``stop_action``, ``step_len_m``, and :meth:`layout_for`, :meth:`support` and
+    :meth:`root_q`.
     """
 
     name = "mpse"
@@ -261,33 +267,33 @@ class MPSEPlanner:
         self.ph = na + 2 * m
         proto = Grid(LegFrame(np.zeros(2), 0.0), 0.0, 0.0, self.cell, na, nc)
         deeper = _deep_action_set(profile, min(self.deeper_speeds, self.deep_speeds))
-        self._deeper_rows = np.flatnonzero(
+        self.deeper_rows = np.flatnonzero(
             np.isin(self.deep, deeper)
         )  # rows of the deep set kept further down
         self._ops = {
             level: (sel, _move_basis(profile, self.deep[sel], self.n_quad_deep, self.tm_deep.kind, proto, m))
-            for level, sel in (("deep", np.arange(self.deep.size)), ("deeper", self._deeper_rows))
+            for level, sel in (("deep", np.arange(self.deep.size)), ("deeper", self.deeper_rows))
         }
         A = len(profile.actions)
         self._root_n_off, self._root_n_w = _padded_stencil_arrays(list(self.tm.nominal), self.pw)
         self._root_d_off, self._root_d_w = _padded_stencil_arrays(list(self.tm.deviation), self.pw)
         ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
-        self._interior = ((ii + m) * self.pw + (jj + m)).ravel()
+        self.interior = ((ii + m) * self.pw + (jj + m)).ravel()
         # reward outcomes per action: the nominal move (rows 0..A-1 of the result) and a quadrature of
         # the deviated ones (rows A..2A-1); finer at the root than below it
         L = profile.speeds * profile.decision_step_s
         c = profile.course_offsets
-        self._root_outcomes = self._outcomes(profile, np.arange(A), self.n_quad)
+        self.root_outcomes = self._outcomes(profile, np.arange(A), self.n_quad)
         self._deep_outcomes = self._outcomes(profile, self.deep, self.n_quad_deep)
-        self._step_len = float(L.max())
+        self.step_len_m = float(L.max())
         max_off = float(np.max(np.abs(c))) if c.size else 0.0
-        self._lateral_len = max(self._step_len * math.sin(max(max_off, 1e-3)), 1e-6)
-        self._stop = self._stop_action(profile)
+        self._lateral_len = max(self.step_len_m * math.sin(max(max_off, 1e-3)), 1e-6)
+        self.stop_action = self._slowest_action(profile)
         # the terminal heuristic is smooth: evaluate it on every other cell and interpolate
         self._coarse_i, self._coarse_Mi = bilinear_upsample_matrix(self.ph, 2)
         self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
         self._last_T: tuple[float, float] | None = None
-        self._layout: _Layout | None = None
+        self._layout: LocalLayout | None = None
         self._ready = True
 
     @staticmethod
@@ -305,7 +311,7 @@ class MPSEPlanner:
         return disp, row, weight
 
     @staticmethod
-    def _stop_action(profile: VehicleProfile) -> int:
+    def _slowest_action(profile: VehicleProfile) -> int:
         slow = min(profile.actions, key=lambda a: (a.speed_mps, abs(a.course_offset_rad)))
         return slow.index
 
@@ -328,15 +334,15 @@ class MPSEPlanner:
         T_seq = self._T_sequence(float(t_s), float(T_hat))
         beta = reference_bearing(self.mission, progress, belief.mean_enu)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
-            a = self.profile.actions[self._stop]
+            a = self.profile.actions[self.stop_action]
             return Decision(
                 a.index, 0.0, None, _wrap(beta + a.course_offset_rad), a.speed_mps, beta, {"done": True}
             )
-        lay = self._layout_for(belief, progress, beta)
+        lay = self.layout_for(belief, progress, beta)
         grid = lay.grid
         b = belief.resampled(grid).ravel()
-        cells, weights = self._support(b)
-        q = self._root_q(lay, cells, weights, T_seq)
+        cells, weights = self.support(b)
+        q = self.root_q(lay, cells, weights, T_seq)
         best = int(np.argmax(q))
         act = self.profile.actions[best]
         info = {
@@ -360,7 +366,9 @@ class MPSEPlanner:
         self._last_T = (t_s, T_hat)
         return T_schedule(T_hat, slope, self.horizon, self.delta_max)
 
-    def _support(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def support(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The most likely cells of the flat belief ``b`` holding ``support_mass`` of it (at most
+        ``max_support``), and their renormalised weights."""
         order = np.argsort(-b, kind="stable")
         cum = np.cumsum(b[order])
         k = int(np.searchsorted(cum, self.support_mass * cum[-1])) + 1
@@ -371,7 +379,9 @@ class MPSEPlanner:
 
     # ------------------------------------------------------------------------------------ layout
 
-    def _layout_for(self, belief: GridBelief, progress: MissionProgress, beta: float) -> _Layout:
+    def layout_for(self, belief: GridBelief, progress: MissionProgress, beta: float) -> LocalLayout:
+        """The window around the belief's mean in the leg frame of bearing ``beta`` (rad), with its
+        rewards and terminal heuristic; reused while the placement and progress stay the same."""
         k = progress.next_index
         origin = self.mission.start if k == 0 else self.mission.waypoints[k - 1]
         frame = LegFrame(np.asarray(origin, float), beta)
@@ -384,7 +394,7 @@ class MPSEPlanner:
         self._layout = self._build_layout(key, grid, progress)
         return self._layout
 
-    def _build_layout(self, key: tuple, grid: Grid, progress: MissionProgress) -> _Layout:
+    def _build_layout(self, key: tuple, grid: Grid, progress: MissionProgress) -> LocalLayout:
         na, nc, m, c = self.n_along, self.n_cross, self.margin, self.cell
         padded = Grid(grid.frame, grid.u0 - m * c, grid.v0 - m * c, c, na + 2 * m, nc + 2 * m)
         centres = padded.centres_enu()
@@ -412,7 +422,7 @@ class MPSEPlanner:
         def G(steps: np.ndarray) -> np.ndarray:
             return steps if g >= 1.0 else (1.0 - g**steps) / (1.0 - g)
 
-        n_rem = met.remaining_m / self._step_len
+        n_rem = met.remaining_m / self.step_len_m
         kappa = rw.waypoint / self.geometry.mean_spacing_m
         step_reward = np.where(met.outside_m > 0.0, rw.unsafe_step, rw.safe_step).astype(float)
         # waypoints ahead within reach of the window, in the frame: from next_index up to the first
@@ -421,7 +431,7 @@ class MPSEPlanner:
         last = len(wps) - 1
         idx = np.arange(progress.next_index, len(wps))
         uv = grid.frame.to_frame(wps[idx])
-        beyond = uv[:, 0] > grid.u0 + na * c + self._step_len + rw.radius_m
+        beyond = uv[:, 0] > grid.u0 + na * c + self.step_len_m + rw.radius_m
         n_near = int(np.argmax(beyond)) if beyond.any() else idx.size
         values_all = np.where(idx == last, rw.goal, rw.waypoint).astype(float)
         stations = np.array([self.geometry.station_m(int(j)) for j in idx])
@@ -431,8 +441,8 @@ class MPSEPlanner:
         # γ^(lead/L) factorises into a per-waypoint and a per-cell term, and "ahead" depends on the row
         s_cell = self.geometry.total_m - met.remaining_m
         s_ref = float(s_cell.min())
-        per_cell = g ** ((s_ref - s_cell) / self._step_len)
-        per_wp = values_all * g ** ((stations - s_ref) / self._step_len)
+        per_cell = g ** ((s_ref - s_cell) / self.step_len_m)
+        per_wp = values_all * g ** ((stations - s_ref) / self.step_len_m)
         u_rows = padded.u_centres
         per_row = (u_rows[:, None] < uv[None, :, 0] - 1e-9).astype(float) @ per_wp[:n_near]
         per_row += per_wp[n_near:].sum()
@@ -456,7 +466,7 @@ class MPSEPlanner:
             np.arange(na), grid, disp, row, weight, 2 * nd, uv, values, rw.radius_m
         )
         rn_all, rd_all = r_all[:nd], r_all[nd:]
-        return _Layout(
+        return LocalLayout(
             key,
             grid,
             terminal,
@@ -470,11 +480,11 @@ class MPSEPlanner:
 
     # ------------------------------------------------------------------------------------ backups
 
-    def _values_after_root(self, lay: _Layout, T_seq: np.ndarray) -> np.ndarray:
+    def _values_after_root(self, lay: LocalLayout, T_seq: np.ndarray) -> np.ndarray:
         """``W_1 = r + γ V_1`` on the padded grid, by backward induction from the terminal heuristic."""
         g = self.gamma
         V = lay.terminal
-        inner_done = lay.done[self._interior]
+        inner_done = lay.done[self.interior]
         for d in range(self.horizon - 1, 0, -1):
             W = lay.step_reward + g * V
             T = float(T_seq[d])
@@ -486,10 +496,10 @@ class MPSEPlanner:
                 q += coef[:, k, None] * Y[basis.idx[:, k]]
             v_in = q.max(axis=0)
             V = lay.terminal.copy()
-            V[self._interior] = np.where(inner_done, 0.0, v_in)
+            V[self.interior] = np.where(inner_done, 0.0, v_in)
         return lay.step_reward + g * V
 
-    def _root_q(self, lay: _Layout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray) -> np.ndarray:
+    def root_q(self, lay: LocalLayout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray) -> np.ndarray:
         """QMDP at the root over all actions: ``Σ_s b(s) [R(s,a) + Σ_s' T̂(s'|s,a) (r(s') + γ V_1(s'))]``."""
         W1 = self._values_after_root(lay, T_seq)
         grid = lay.grid
@@ -498,17 +508,17 @@ class MPSEPlanner:
         urows, rinv = np.unique(rows, return_inverse=True)
         A = len(self.profile.actions)
         rw = self.profile.reward
-        disp, row, weight = self._root_outcomes
+        disp, row, weight = self.root_outcomes
         # only waypoints one step can cross (either way) from the support's rows
         u_rows = grid.u_centres[urows]
-        near = (lay.wps_uv[:, 0] > u_rows[0] - self._step_len - grid.cell_m) & (
-            lay.wps_uv[:, 0] <= u_rows[-1] + self._step_len + grid.cell_m
+        near = (lay.wps_uv[:, 0] > u_rows[0] - self.step_len_m - grid.cell_m) & (
+            lay.wps_uv[:, 0] <= u_rows[-1] + self.step_len_m + grid.cell_m
         )
         r_all = waypoint_crossing_rewards(
             urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], rw.radius_m
         )[:, rinv, cols]  # (2A, K)
         rn, rd = r_all[:A], r_all[A:]
-        p = self._interior[cells]  # (K,) flat padded index
+        p = self.interior[cells]  # (K,) flat padded index
         wn = (W1[p[None, :, None] + self._root_n_off[:, None, :]] * self._root_n_w[:, None, :]).sum(-1)
         wd = (W1[p[None, :, None] + self._root_d_off[:, None, :]] * self._root_d_w[:, None, :]).sum(-1)
         T0 = float(T_seq[0])
