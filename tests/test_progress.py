@@ -41,3 +41,18 @@ def test_rover_costs_per_step_inside_and_outside_the_corridor() -> None:
     pr = s.progress
     assert pr.goal_reached and pr.unsafe_steps == 1
     assert pr.cost == -1 - 10 + 5
+
+
+def test_run_metrics_say_how_far_the_scored_position_ended_from_the_goal() -> None:
+    from tvpomdp_hil.metrics import RunMetrics
+
+    m = track_mission(5, 10.0, 0.0, 100.0)
+    goal = m.waypoints[-1]
+    rm = RunMetrics(m, load_profile("usv").reward)
+    assert rm.summary()["goal_distance_m"] is None  # nothing seen yet
+    rm.on_track(1.0, goal[0] - 2.0, goal[1])  # the estimate is inside the 3 m radius...
+    assert rm.summary()["goal_distance_m"] == 2.0 and rm.summary()["scored_on"] == "estimate"
+    rm.on_truth_position(1.0, goal[0] - 3.0, goal[1] - 1.0)  # ...the truth stops just outside it
+    s = rm.summary()
+    assert s["scored_on"] == "truth" and not s["goal_reached"]
+    assert np.isclose(s["goal_distance_m"], np.hypot(3.0, 1.0))

@@ -440,8 +440,8 @@ class MissionController:
             t = self.mission_time(self._now_ns() / 1e9)
             if self.on_tick is not None:
                 self.on_tick(t, self)
-            if self.brain.done:
-                return "goal reached"
+            if self.brain.done:  # on the controller's own estimate, as an autopilot judges WP_RADIUS
+                return f"goal reached (estimated position within {self.brain.profile.reward.radius_m:g} m)"
             if t >= self.duration_s:
                 return f"time limit ({self.duration_s:g} s) reached"
 

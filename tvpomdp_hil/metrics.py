@@ -9,6 +9,10 @@ Figures (the paper's, plus what an operator needs):
   simulator published before the decision (``None`` without ground truth, e.g. a real vehicle);
 - ``waypoints_reached`` / ``waypoints_total``, ``goal_reached``: scored on the true position when the
   simulator sends it, otherwise on the controller's own estimate (``scored_on`` says which);
+- ``goal_distance_m``: the scored position's distance to the goal at the end of the run (m). The
+  controller ends a mission when its *estimate* comes within the goal radius, as an autopilot
+  does on its EKF position, so in simulation the true position can stop just outside it; this
+  says by how much;
 - ``cost``: the paper's "cost incurred" (per decision step −1 in ``H_safe``, −10 outside, +5 at the
   goal), scored on the same position;
 - decision latency percentiles (ms, fix arrival to setpoint send), fixes accepted and rejected,
@@ -119,6 +123,13 @@ class RunMetrics:
         """The truth scorer when ground truth was seen, else the estimate scorer."""
         return self.truth_scorer if self.truth_position is not None else self.estimate_scorer
 
+    def _goal_distance_m(self) -> float | None:
+        pos = self.truth_position if self.truth_position is not None else self.estimate_position
+        if pos is None or len(self.mission.waypoints) == 0:
+            return None
+        goal = self.mission.waypoints[-1]
+        return float(math.hypot(pos[0] - goal[0], pos[1] - goal[1]))
+
     def summary(self) -> dict[str, Any]:
         sc = self.scorer
         lat = np.asarray(self.latencies_ms, dtype=float)
@@ -127,6 +138,7 @@ class RunMetrics:
             "waypoints_reached": sc.progress.waypoints_reached,
             "waypoints_total": sc.waypoints_total,
             "goal_reached": sc.progress.goal_reached,
+            "goal_distance_m": self._goal_distance_m(),
             "cost": sc.progress.cost,
             "reward": sc.progress.reward,
             "unsafe_steps": sc.progress.unsafe_steps,

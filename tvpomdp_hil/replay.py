@@ -130,8 +130,8 @@ def _before_setup(source: str, reader: LogReader, meta: dict[str, dict[str, Any]
     """The figures of a log that ends before the mission was known (killed, or set-up failed)."""
     run = meta.get("run", {})
     summary: dict[str, Any] = {
-        "mae": None, "waypoints_reached": 0, "waypoints_total": 0, "goal_reached": False, "cost": 0.0,
-        "reward": 0.0, "unsafe_steps": 0, "scored_on": "estimate", "decisions": 0,
+        "mae": None, "waypoints_reached": 0, "waypoints_total": 0, "goal_reached": False, "goal_distance_m": None,
+        "cost": 0.0, "reward": 0.0, "unsafe_steps": 0, "scored_on": "estimate", "decisions": 0,
         "decision_latency_ms_p50": None, "decision_latency_ms_p99": None, "fixes": 0, "fixes_rejected": 0,
         "duration_s": 0.0, "truncated": True, "log": source, "messages_read": reader.messages_read,
         "vehicle": profile.name, "scenario": run.get("scenario", ""), "planner": run.get("planner", ""),

@@ -51,6 +51,14 @@ def mission_for(args: argparse.Namespace, scenario: Scenario, origin: Any = None
     return scenario.mission
 
 
+def _goal_row(summary: dict[str, Any]) -> str:
+    reached, dist = summary.get("goal_reached"), summary.get("goal_distance_m")
+    if reached is None:
+        return "n/a"
+    text = "yes" if reached else "no"
+    return text if dist is None else f"{text} ({dist:.1f} m from it at the end)"
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     def f(v: Any, spec: str = "") -> str:
         if v is None:
@@ -60,7 +68,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     rows = [
         ("MAE |T_hat - T|", f(summary.get("mae"), ".3f")),
         ("waypoints reached", f"{summary.get('waypoints_reached')} / {summary.get('waypoints_total')}"),
-        ("goal reached", f(summary.get("goal_reached"))),
+        ("goal reached", _goal_row(summary)),
         ("cost incurred", f(summary.get("cost"), ".0f")),
         ("decisions", f(summary.get("decisions"))),
         ("decision latency p50 (ms)", f(summary.get("decision_latency_ms_p50"), ".2f")),

@@ -21,8 +21,8 @@ from scipy import stats
 from .spec import PAPER, PLANNER_LABELS, PLANNERS, TABLES, TASK_METRIC
 
 SUMMARY_COLUMNS = (
-    "mae", "waypoints_reached", "waypoints_total", "goal_reached", "cost", "reward", "unsafe_steps", "scored_on",
-    "decisions", "decision_latency_ms_p50", "decision_latency_ms_p99", "fixes", "fixes_rejected", "duration_s",
+    "mae", "waypoints_reached", "waypoints_total", "goal_reached", "goal_distance_m", "cost", "reward", "unsafe_steps",
+    "scored_on", "decisions", "decision_latency_ms_p50", "decision_latency_ms_p99", "fixes", "fixes_rejected", "duration_s",
     "truncated",
 )
 COLUMNS = (
