@@ -284,3 +284,30 @@ def test_tap_errors_do_not_break_receive():
     assert len(link.feed(good_frames(1)[0])) == 1
     assert link.stats.tap_errors == 1
     link.remove_tap(bad_tap)
+
+
+def test_batch_writes_its_frames_in_one_datagram_that_parses_whole():
+    """Link.batch(): frames are packed and tapped at send time, written together at the end."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5.0)
+    try:
+        with connect(f"udpout:127.0.0.1:{rx.getsockname()[1]}") as link:
+            tapped = []
+            link.add_tap(lambda f: tapped.append(f.msg_id))
+            with link.batch():
+                link.send(codec.gcs_heartbeat())
+                with link.batch():  # nested: still one write, by the outer batch
+                    link.send(codec.timesync_request(7))
+                assert len(tapped) == 2  # tapped already, not written yet
+                rx.setblocking(False)
+                with pytest.raises(BlockingIOError):
+                    rx.recv(4096)
+                rx.setblocking(True)
+            data = rx.recv(4096)
+            assert link.stats.frames_out == 2
+        msgs = mavlink.MAVLink(None).parse_buffer(data)
+        assert [m.get_type() for m in msgs] == ["HEARTBEAT", "TIMESYNC"]
+        assert msgs[1].ts1 == 7
+    finally:
+        rx.close()

@@ -16,6 +16,7 @@ Pure: positions and times are arguments.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,6 +66,10 @@ class MissionScorer:
         self.reward = reward
         self.progress = MissionProgress()
         self._wps = np.asarray(mission.waypoints, dtype=float)
+        # plain floats for the per-fix tests: called three times per GPS fix (controller, estimate
+        # and truth scorers), where numpy's per-call overhead on 2-vectors dominated
+        self._wp_xy = [(float(x), float(y)) for x, y in self._wps]
+        self._start_xy = (float(mission.start[0]), float(mission.start[1]))
 
     @property
     def waypoints_total(self) -> int:
@@ -85,12 +90,12 @@ class MissionScorer:
         """Score one position; returns the indices newly reached (may be several, or the goal)."""
         pr = self.progress
         newly: list[int] = []
-        p = np.array([east_m, north_m])
+        e, n = float(east_m), float(north_m)
         last = len(self._wps) - 1
         while not pr.goal_reached and pr.next_index <= last:
             i = pr.next_index
-            wp = self._wps[i]
-            if np.hypot(*(p - wp)) <= self.reward.radius_m:
+            wx, wy = self._wp_xy[i]
+            if math.hypot(e - wx, n - wy) <= self.reward.radius_m:
                 pr.reached.append(i)
                 newly.append(i)
                 pr.next_index += 1
@@ -100,21 +105,21 @@ class MissionScorer:
                 else:
                     pr.waypoint_reward += self.reward.waypoint
                 continue
-            if i < last and self._passed(p, i):
+            if i < last and self._passed(e, n, i):
                 pr.missed.append(i)
                 pr.next_index += 1
                 continue
             break
         return newly
 
-    def _passed(self, p: np.ndarray, i: int) -> bool:
-        a = self.mission.start if i == 0 else self._wps[i - 1]
-        b = self._wps[i]
-        ab = b - a
-        length = float(np.hypot(*ab))
+    def _passed(self, east_m: float, north_m: float, i: int) -> bool:
+        ax, ay = self._start_xy if i == 0 else self._wp_xy[i - 1]
+        bx, by = self._wp_xy[i]
+        dx, dy = bx - ax, by - ay
+        length = math.hypot(dx, dy)
         if length == 0.0:
             return False
-        along = float(np.dot(p - a, ab)) / length
+        along = ((east_m - ax) * dx + (north_m - ay) * dy) / length
         return along > length + self.reward.radius_m
 
     def step(self, east_m: float, north_m: float) -> float:

@@ -23,7 +23,8 @@ import re
 import select
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -138,6 +139,7 @@ class Link:
         self._pending: deque[Any] = deque()
         self._taps: list[Tap] = []
         self._closed = False
+        self._batch: list[bytes] | None = None  # frames held by batch(), written together at its end
         if transport is not None:
             # mavutil's TCP classes print and (maybe) reconnect on EOF/reset; we record it instead.
             if hasattr(transport, "handle_eof"):
@@ -372,18 +374,43 @@ class Link:
         except Exception as exc:
             raise LinkError(f"{self.url}: cannot encode {msg.get_type()}: {exc}") from exc
         self._mav.seq = (self._mav.seq + 1) % 256
-        try:
-            if self._conn is not None:
-                self._conn.write(buf)
-        except OSError as exc:
-            self.stats.send_errors += 1
-            self.stats.last_error = f"send {type(exc).__name__}: {exc}"
+        if self._batch is not None:
+            self._batch.append(buf)
+        else:
+            self._write(buf)
         self.stats.frames_out += 1
         self.stats.bytes_out += len(buf)
         if self._taps:
             self._tap(RawFrame("out", buf, self._clock_ns(), msg.get_msgId(), self._mav.srcSystem,
                                self._mav.srcComponent))
         return buf
+
+    def _write(self, data: bytes) -> None:
+        try:
+            if self._conn is not None:
+                self._conn.write(data)
+        except OSError as exc:
+            self.stats.send_errors += 1
+            self.stats.last_error = f"send {type(exc).__name__}: {exc}"
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """Hold the frames sent inside and write them in one go (one syscall, one wake-up of the peer).
+
+        Each frame is still packed, sequenced and tapped when :meth:`send` is called. MAVLink is a
+        byte stream, so several frames in one TCP write, serial write or UDP datagram parse the same
+        as one per write; the lockstep loop uses this for its per-frame setpoint + TIMESYNC pair.
+        """
+        if self._batch is not None:  # nested: the outer batch writes
+            yield
+            return
+        self._batch = []
+        try:
+            yield
+        finally:
+            held, self._batch = self._batch, None
+            if held and not self._closed:
+                self._write(b"".join(held))
 
     # ---------------------------------------------------------------- lifetime
     def close(self) -> None:

@@ -290,8 +290,9 @@ class Vehicle:
         """
         self._timesync_token += 1
         token = self._timesync_token
-        self._service_timers()
-        self.link.send(codec.timesync_request(token))
+        with self.link.batch():  # the frame's due heartbeat/setpoint and its TIMESYNC in one write
+            self._service_timers()
+            self.link.send(codec.timesync_request(token))
         wall_end = time.monotonic() + timeout_s
         while token not in self._timesync_replies:
             remaining = wall_end - time.monotonic()
