@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tvpomdp_hil.missions import corridor_mission, track_mission
@@ -56,3 +58,44 @@ def test_run_metrics_say_how_far_the_scored_position_ended_from_the_goal() -> No
     s = rm.summary()
     assert s["scored_on"] == "truth" and not s["goal_reached"]
     assert np.isclose(s["goal_distance_m"], np.hypot(3.0, 1.0))
+
+
+def test_goal_margin_shrinks_only_the_goal_radius() -> None:
+    m = track_mission(2, 10.0, 0.0, 100.0)  # waypoints at 10, 20 m; goal at 30 m east
+    s = MissionScorer(m, load_profile("usv").reward)  # radius 3 m
+    s.observe(7.5, 0.0, goal_margin_m=1.0)  # 2.5 m from waypoint 0: the margin does not apply
+    s.observe(17.5, 0.0, goal_margin_m=1.0)
+    assert s.progress.reached == [0, 1]
+    s.observe(27.5, 0.0, goal_margin_m=1.0)  # 2.5 m from the goal: outside 3 - 1 m
+    assert not s.progress.goal_reached
+    s.observe(28.1, 0.0, goal_margin_m=1.0)
+    assert s.progress.goal_reached
+
+
+def test_the_brain_ends_a_mission_only_when_its_estimate_is_confidently_inside_the_goal() -> None:
+    """Fixes straight along the last leg: the estimate crosses the 3 m radius before the goal counts."""
+    from tvpomdp_hil.controller import GOAL_CONFIDENCE_Z, MissionBrain
+
+    profile = load_profile("usv")
+    m = track_mission(1, 20.0, 0.0, 100.0)  # one waypoint at 20 m, the goal at 40 m east
+    brain = MissionBrain(profile, m)
+    rng = np.random.default_rng(3)
+    speed, t, accepted_at = 2.5, 0.0, None
+    margins = []
+    while t < 30.0 and accepted_at is None:
+        x = speed * t
+        brain.on_fix(t, x + rng.normal(0.0, profile.gps.sigma_m), rng.normal(0.0, profile.gps.sigma_m))
+        track = brain.evidence.estimate(t)
+        margin = brain._goal_margin_m(track)
+        if brain.scorer.progress.next_index < 1:
+            assert margin == 0.0  # not on the final leg yet
+        else:
+            margins.append(margin)
+        if brain.done:
+            accepted_at = math.hypot(track.east_m - 40.0, track.north_m)
+        t += 0.1
+    assert accepted_at is not None, "the goal was never accepted"
+    assert 0.0 < max(margins) <= 0.5 * profile.reward.radius_m
+    # accepted strictly inside the radius by the margin the covariance asked for at that moment
+    assert accepted_at <= profile.reward.radius_m - margins[-1] + 1e-9
+    assert margins[-1] > 0.0 and GOAL_CONFIDENCE_Z > 1.0

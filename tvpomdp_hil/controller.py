@@ -53,6 +53,13 @@ from .planning import ESTIMATOR_FOR, make_planner, reference_bearing
 from .profiles import VehicleProfile
 from .progress import MissionScorer
 
+GOAL_CONFIDENCE_Z = 1.645
+"""The goal counts once the estimate is this many σ (of its distance to the goal) inside the radius:
+the true position is then inside with ~95 % confidence. Judged on the bare estimate, a mission
+ends where the estimate first touches the radius, and the vehicle truly stops outside it about
+half of the time (in the 200-run sweep of ``bench/paper_tables.md`` before this rule: 42 of 80
+USV and 88 of 120 rover missions ended with the true position outside the goal radius)."""
+
 TRUTH_DEVIATION = "/truth/deviation"
 """The SITL's per-period course deviation (TRUE_DEV, deg), for evaluation."""
 TRUE_DEV_NAME = "TRUE_DEV"
@@ -155,7 +162,7 @@ class MissionBrain:
         track = self.evidence.estimate(t_s)
         pos = (track.east_m, track.north_m) if track is not None else (east_m, north_m)
         self.position = pos
-        self.scorer.observe(*pos)
+        self.scorer.observe(*pos, goal_margin_m=self._goal_margin_m(track))
         self._recent.append((t_s, east_m, north_m))
         while self._recent and self._recent[0][0] < t_s - self.settings.belief_fix_window_s:
             self._recent.popleft()
@@ -164,6 +171,22 @@ class MissionBrain:
             # the natural clock of a real one, start at arming), at the first fix at or past it
             self.next_decision_t = 0.0
         return FixOutcome(True, "", t_s >= self.next_decision_t - 1e-9)
+
+    def _goal_margin_m(self, track: Any) -> float:
+        """``GOAL_CONFIDENCE_Z`` σ of the track's distance to the goal (m), at most half the radius.
+
+        Only on the final leg; 0 without a track (the raw fix then stands for the position).
+        """
+        wps = self.mission.waypoints
+        if track is None or self.scorer.progress.next_index < len(wps) - 1:
+            return 0.0
+        de, dn = track.east_m - float(wps[-1][0]), track.north_m - float(wps[-1][1])
+        r = math.hypot(de, dn)
+        if r < 1e-9:
+            return 0.0
+        u = np.array([de / r, dn / r])
+        sigma = math.sqrt(max(float(u @ track.covariance[:2, :2] @ u), 0.0))
+        return min(GOAL_CONFIDENCE_Z * sigma, 0.5 * self.profile.reward.radius_m)
 
     @property
     def done(self) -> bool:
@@ -440,8 +463,8 @@ class MissionController:
             t = self.mission_time(self._now_ns() / 1e9)
             if self.on_tick is not None:
                 self.on_tick(t, self)
-            if self.brain.done:  # on the controller's own estimate, as an autopilot judges WP_RADIUS
-                return f"goal reached (estimated position within {self.brain.profile.reward.radius_m:g} m)"
+            if self.brain.done:  # on the controller's own estimate, with GOAL_CONFIDENCE_Z σ to spare
+                return f"goal reached (estimated position confidently within {self.brain.profile.reward.radius_m:g} m)"
             if t >= self.duration_s:
                 return f"time limit ({self.duration_s:g} s) reached"
 

@@ -86,8 +86,12 @@ class MissionScorer:
         a = self.mission.start if i == 0 else self._wps[i - 1]
         return np.asarray(a, dtype=float), self._wps[i]
 
-    def observe(self, east_m: float, north_m: float) -> list[int]:
-        """Score one position; returns the indices newly reached (may be several, or the goal)."""
+    def observe(self, east_m: float, north_m: float, goal_margin_m: float = 0.0) -> list[int]:
+        """Score one position; returns the indices newly reached (may be several, or the goal).
+
+        ``goal_margin_m`` shrinks the goal's radius for this position (a controller judging an
+        uncertain estimate); scoring ground truth leaves it at 0.
+        """
         pr = self.progress
         newly: list[int] = []
         e, n = float(east_m), float(north_m)
@@ -95,7 +99,8 @@ class MissionScorer:
         while not pr.goal_reached and pr.next_index <= last:
             i = pr.next_index
             wx, wy = self._wp_xy[i]
-            if math.hypot(e - wx, n - wy) <= self.reward.radius_m:
+            radius = self.reward.radius_m - (goal_margin_m if i == last else 0.0)
+            if math.hypot(e - wx, n - wy) <= radius:
                 pr.reached.append(i)
                 newly.append(i)
                 pr.next_index += 1
