@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -296,6 +296,7 @@ class MissionController:
         wait_timeout_s: float = 60.0,
         arm_timeout_s: float = 60.0,
         log_path: str | None = None,
+        sinks: Sequence[Callable[[str, dict[str, Any], int], None]] = (),
     ) -> None:
         self.vehicle = vehicle
         self.brain = brain
@@ -310,6 +311,8 @@ class MissionController:
         self.wait_timeout_s = wait_timeout_s
         self.arm_timeout_s = arm_timeout_s
         self.log_path = log_path
+        self.sinks = tuple(sinks)
+        self.sink_errors = 0
         self.origin: GeoOrigin | None = None
         self.t0_boot_s: float | None = None
         self._last_fix_boot_s: float | None = None
@@ -336,13 +339,29 @@ class MissionController:
         with critical:
             self.log.write(topic, data, t_ns)
             self.metrics.on_record(topic, data, t_ns)
+        self._to_sinks(topic, data, t_ns)
+
+    def publish(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
+        """Log one record the metrics do not score, and hand it to the sinks."""
+        self.log.write(topic, data, t_ns)
+        self._to_sinks(topic, data, t_ns)
+
+    def _to_sinks(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
+        """Hand a logged record to the extra sinks (the live view); a failing sink never stops the loop."""
+        for sink in self.sinks:
+            try:
+                sink(topic, data, t_ns)
+            except Exception:  # noqa: BLE001 - a viewer's fault must not cost the mission
+                self.sink_errors += 1
 
     def _raw_tap(self, frame: Any) -> None:
         self.log.write_mavlink(frame.direction, frame.data, self._now_ns())
 
     def event(self, kind: str, message: str, level: int = 2, **data: Any) -> None:
-        self.log.write(topics.EVENT, log_entry(self._now_ns(), message, level=level, kind=kind, data=data or None),
-                       self._now_ns())
+        t_ns = self._now_ns()
+        record = log_entry(t_ns, message, level=level, kind=kind, data=data or None)
+        self.log.write(topics.EVENT, record, t_ns)
+        self._to_sinks(topics.EVENT, record, t_ns)
 
     def mission_time(self, boot_s: float) -> float:
         return boot_s - (self.t0_boot_s or 0.0)
@@ -493,11 +512,11 @@ class MissionController:
             if item.name == codec.TRUE_T_NAME:
                 self.emit(topics.TRUTH_T, {"t_s": self.mission_time(t_ns / 1e9), "T": item.value}, t_ns)
             elif item.name == TRUE_DEV_NAME:
-                self.log.write(TRUTH_DEVIATION, {"t_s": self.mission_time(t_ns / 1e9), "deviation_deg": item.value},
+                self.publish(TRUTH_DEVIATION, {"t_s": self.mission_time(t_ns / 1e9), "deviation_deg": item.value},
                                t_ns)
         elif isinstance(item, codec.StatusText):
             t_ns = self._now_ns()
-            self.log.write(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
+            self.publish(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
                                                         name="autopilot"), t_ns)
         return ""
 
@@ -546,16 +565,16 @@ class MissionController:
         sp = Setpoint(rec.heading_rad, rec.speed_mps)
         sent = self.vehicle.send_setpoint(sp)
         latency_ms = (self.wall_ns() - arrival_ns) / 1e6
-        self.log.write(topics.ESTIMATE, {"t_s": t, "T_hat": rec.T_hat, "estimator": self.brain.settings.estimator_name,
+        self.publish(topics.ESTIMATE, {"t_s": t, "T_hat": rec.T_hat, "estimator": self.brain.settings.estimator_name,
                                          **rec.evidence}, t_ns)
-        self.log.write(topics.BELIEF, {"t_s": t, **rec.belief}, t_ns)
+        self.publish(topics.BELIEF, {"t_s": t, **rec.belief}, t_ns)
         self.emit(topics.DECISION, {
             "t_s": t, "action": rec.action_index, "label": rec.action_label, "value": rec.value,
             "latency_ms": latency_ms, "planner": self.brain.settings.planner, "T_hat": rec.T_hat,
             "next_waypoint": rec.next_waypoint, "course_rad": rec.course_rad, "speed_mps": rec.speed_mps,
             "info": rec.planner_info,
         }, t_ns)
-        self.log.write(topics.SETPOINT, {"t_s": t, "heading_rad": sp.heading_rad, "speed_mps": sp.speed_mps,
+        self.publish(topics.SETPOINT, {"t_s": t, "heading_rad": sp.heading_rad, "speed_mps": sp.speed_mps,
                                          "sent": sent}, t_ns)
 
     # ------------------------------------------------------------------ stop
