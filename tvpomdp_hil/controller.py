@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from .belief import GridBelief
-from .errors import CommandRefused, TvpomdpError, WaitTimeout
+from .errors import CommandRefused, ConfigError, TvpomdpError, WaitTimeout
 from .estimation import make_estimator
 from .evidence import CourseEvidence, EvidenceConfig
 from .geodesy import GeoOrigin
@@ -191,6 +191,22 @@ class MissionBrain:
     @property
     def done(self) -> bool:
         return self.scorer.progress.done
+
+    # ------------------------------------------------------------------ ground truth (reference rows)
+
+    @property
+    def needs_truth(self) -> bool:
+        """The estimator is the oracle: it must be fed the simulator's true ``T_t``."""
+        return bool(getattr(self.estimator, "needs_truth", False))
+
+    @property
+    def truth_seen(self) -> bool:
+        return bool(getattr(self.estimator, "truth_seen", False))
+
+    def on_truth(self, t_s: float, true_T: float) -> None:
+        """Ground-truth ``T_t`` from the simulator: handed only to an estimator that takes it (the oracle)."""
+        if self.needs_truth:
+            self.T_hat = float(self.estimator.observe_truth(t_s, true_T)[0])
 
     # ------------------------------------------------------------------ decision
 
@@ -409,8 +425,26 @@ class MissionController:
         self.log.add_metadata("safety", summary)
         return summary
 
+    def require_truth(self, wait_s: float = 3.0) -> None:
+        """An oracle run needs the simulator's TRUE_T: ask for it, wait ``wait_s``, refuse to go on without."""
+        if not self.brain.needs_truth or self.brain.truth_seen:
+            return
+        if not self.truth:
+            raise ConfigError("the oracle planner needs ground truth (TRUE_T) and this run has truth off")
+        v = self.vehicle
+        try:
+            v.command(codec.cmd_request_message(mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, target_system=v.target_system,
+                                                target_component=v.target_component or 1))
+        except (CommandRefused, WaitTimeout):
+            pass  # a real autopilot may refuse; the wait below decides
+        self._idle(wait_s)
+        if not self.brain.truth_seen:
+            raise ConfigError("the oracle planner needs the simulator's ground truth T_t (NAMED_VALUE_FLOAT TRUE_T) "
+                              f"and none arrived in {wait_s:g} s: not arming (a real autopilot sends none)")
+
     def start(self) -> None:
         """Enter GUIDED/OFFBOARD with a zero-speed setpoint, arm (retrying while pre-arm checks fail)."""
+        self.require_truth()
         v = self.vehicle
         bearing = self.brain.mission.leg_bearing(0)
         deadline_wall = time.monotonic() + self.arm_timeout_s
@@ -511,6 +545,7 @@ class MissionController:
             t_ns = self._now_ns()
             if item.name == codec.TRUE_T_NAME:
                 self.emit(topics.TRUTH_T, {"t_s": self.mission_time(t_ns / 1e9), "T": item.value}, t_ns)
+                self.brain.on_truth(self.mission_time(t_ns / 1e9), item.value)
             elif item.name == TRUE_DEV_NAME:
                 self.publish(TRUTH_DEVIATION, {"t_s": self.mission_time(t_ns / 1e9), "deviation_deg": item.value},
                                t_ns)

@@ -8,6 +8,7 @@ from tvpomdp_hil.estimation.base import Estimator
 from tvpomdp_hil.estimation.baselines import BOCPD, ClassicalMLE, DiscountedMLE, WindowMLE
 from tvpomdp_hil.estimation.errors import EstimationInputError
 from tvpomdp_hil.estimation.mpse import MPSE, MPSEAnchored, MPSEParams
+from tvpomdp_hil.estimation.reference import NominalEstimator, OracleEstimator
 
 __all__ = ["ESTIMATORS", "make_estimator"]
 
@@ -19,6 +20,8 @@ ESTIMATORS: dict[str, type[Estimator]] = {
     "window": WindowMLE,
     "discounted": DiscountedMLE,
     "bocpd": BOCPD,
+    "oracle": OracleEstimator,  # reference rows: the true T_t (needs ground truth) and the fixed prior
+    "nominal": NominalEstimator,
 }
 
 

@@ -80,13 +80,15 @@ from __future__ import annotations
 
 from ..progress import MissionProgress
 from .base import Decision, Planner, reference_bearing
-from .baselines import BASELINES, ESTIMATOR_FOR, make_baseline
+from .baselines import BASELINES, make_baseline
+from .baselines import ESTIMATOR_FOR as _BASELINE_ESTIMATORS
 from .mpse import MPSEPlanner, T_schedule
 
 __all__ = [
     "BASELINES",
     "ESTIMATOR_FOR",
     "PLANNERS",
+    "REFERENCE_PLANNERS",
     "Decision",
     "MPSEPlanner",
     "MissionProgress",
@@ -97,13 +99,19 @@ __all__ = [
 ]
 
 
-PLANNERS = ("mpse", *BASELINES)
+REFERENCE_PLANNERS: dict[str, str] = {"oracle": "oracle", "nominal": "nominal"}
+"""Reference rows: the MPSE planner fed the simulator's true ``T_t``, or ``T̂`` fixed at the prior
+(planner name → estimator, :mod:`tvpomdp_hil.estimation.reference`)."""
+
+ESTIMATOR_FOR = {**_BASELINE_ESTIMATORS, **REFERENCE_PLANNERS}
+
+PLANNERS = ("mpse", *BASELINES, *REFERENCE_PLANNERS)
 
 
 def make_planner(name: str, **options: object) -> Planner:
     """A planner by name (``"mpse"``, ``"dt-pomdp"``, ``"ta-pbvi"``, ``"ta-despot"``); options go to its
     constructor. :data:`ESTIMATOR_FOR` names the estimator each is paired with in the paper."""
-    if name == "mpse":
+    if name == "mpse" or name in REFERENCE_PLANNERS:
         return MPSEPlanner(**options)  # type: ignore[arg-type]
     if name in BASELINES:
         return make_baseline(name, **options)
