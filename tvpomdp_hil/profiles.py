@@ -1,4 +1,8 @@
-"""Vehicle profiles: the paper's vehicles as data (``vehicles/*.toml``), loaded into typed objects.
+"""Vehicle profiles: the paper's vehicles as data (TOML), loaded into typed objects.
+
+The bundled profiles are package data (``tvpomdp_hil/data/vehicles/*.toml``, which the checkout's
+``vehicles/`` links to), read through :mod:`importlib.resources` so an installed wheel finds them;
+a user's own profile is a TOML file of the same shape, loaded by path.
 
 A profile says what the vehicle can do (its discrete action set), how it senses (GPS σ and rate),
 how it is disturbed (deviation σ and clip), how often the controller decides, what it is rewarded
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from importlib.resources import as_file, files
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +27,8 @@ import numpy as np
 from .config import Table, load_toml
 from .errors import ConfigError
 
-VEHICLES_DIR = Path(__file__).resolve().parent.parent / "vehicles"
+#: the bundled profiles (a Traversable; a plain directory in every pip install)
+VEHICLES_DIR = files("tvpomdp_hil") / "data" / "vehicles"
 
 KINDS = ("usv", "rover")
 FRAMES = ("boat", "rover")
@@ -152,15 +158,20 @@ def _actions(kind: str, tbl: Table, dyn: DynamicsSpec) -> tuple[Action, ...]:
     return tuple(out)
 
 
+def vehicle_names() -> list[str]:
+    """Names of the bundled profiles (``turtlebot``, ``usv``)."""
+    return sorted(q.name.removesuffix(".toml") for q in VEHICLES_DIR.iterdir() if q.name.endswith(".toml"))
+
+
 def load_profile(name_or_path: str | Path) -> VehicleProfile:
-    """Load a profile by name (``usv``, ``turtlebot``) from ``vehicles/`` or by path."""
+    """Load a bundled profile by name (``usv``, ``turtlebot``) or a profile TOML by path."""
     p = Path(name_or_path)
-    if p.suffix != ".toml" and not p.exists():
-        p = VEHICLES_DIR / f"{name_or_path}.toml"
-        if not p.exists():
-            known = ", ".join(sorted(q.stem for q in VEHICLES_DIR.glob("*.toml")))
-            raise ConfigError(f"unknown vehicle {str(name_or_path)!r} (known: {known})")
-    return profile_from_dict(load_toml(p), str(p))
+    if p.suffix == ".toml" or p.exists():
+        return profile_from_dict(load_toml(p), str(p))
+    if str(name_or_path) not in vehicle_names():
+        raise ConfigError(f"unknown vehicle {str(name_or_path)!r} (known: {', '.join(vehicle_names())})")
+    with as_file(VEHICLES_DIR / f"{name_or_path}.toml") as bundled:
+        return profile_from_dict(load_toml(bundled), str(bundled))
 
 
 def profile_from_dict(data: dict, source: str) -> VehicleProfile:

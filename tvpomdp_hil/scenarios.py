@@ -1,7 +1,9 @@
 """Scenarios as data: the schedule of ``T_t`` plus GPS noise, disturbance period, home and mission.
 
-The paper's five (``usv-s1``, ``usv-s2``, ``rover-s1``, ``rover-s2``, ``rover-s3``) ship in
-``scenarios/``; a user's own is a TOML file of the same shape, loaded by path. Both the SITL (which
+The paper's five (``usv-s1``, ``usv-s2``, ``rover-s1``, ``rover-s2``, ``rover-s3``) ship as package
+data (``tvpomdp_hil/data/scenarios/*.toml``, which the checkout's ``scenarios/`` links to), read
+through :mod:`importlib.resources` so an installed wheel finds them; a user's own is a TOML file of
+the same shape, loaded by path. Both the SITL (which
 realises the disturbance) and the controller's offline tools read them; the controller's estimators
 never see the schedule, only its ``delta_max``.
 """
@@ -9,6 +11,7 @@ never see the schedule, only its ``delta_max``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib.resources import as_file, files
 from pathlib import Path
 
 from .config import Table, load_toml
@@ -16,7 +19,8 @@ from .errors import ConfigError
 from .missions import Mission, mission_from_table
 from .schedules import Schedule, schedule_from_table
 
-SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+#: the bundled scenarios (a Traversable; a plain directory in every pip install)
+SCENARIOS_DIR = files("tvpomdp_hil") / "data" / "scenarios"
 
 
 @dataclass(frozen=True)
@@ -43,17 +47,19 @@ class Scenario:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a scenario by name from ``scenarios/`` or by path; errors name file, key and value."""
+    """Load a bundled scenario by name or a scenario TOML by path; errors name file, key and value."""
     p = Path(name_or_path)
-    if p.suffix != ".toml" and not p.exists():
-        p = SCENARIOS_DIR / f"{name_or_path}.toml"
-        if not p.exists():
-            raise ConfigError(f"unknown scenario {str(name_or_path)!r} (known: {', '.join(scenario_names())})")
-    return scenario_from_dict(load_toml(p), str(p))
+    if p.suffix == ".toml" or p.exists():
+        return scenario_from_dict(load_toml(p), str(p))
+    if str(name_or_path) not in scenario_names():
+        raise ConfigError(f"unknown scenario {str(name_or_path)!r} (known: {', '.join(scenario_names())})")
+    with as_file(SCENARIOS_DIR / f"{name_or_path}.toml") as bundled:
+        return scenario_from_dict(load_toml(bundled), str(bundled))
 
 
 def scenario_names() -> list[str]:
-    return sorted(q.stem for q in SCENARIOS_DIR.glob("*.toml"))
+    """Names of the bundled scenarios (``rover-s1`` ... ``usv-s2``)."""
+    return sorted(q.name.removesuffix(".toml") for q in SCENARIOS_DIR.iterdir() if q.name.endswith(".toml"))
 
 
 def scenario_from_dict(data: dict, source: str) -> Scenario:
