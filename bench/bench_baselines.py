@@ -1,12 +1,14 @@
 """Decision latency of the baseline planners on the shipped profiles, and their Tiger figures.
 
     .venv/bin/python bench/bench_baselines.py [--calls 40] [--vehicle usv --vehicle turtlebot]
-        [--budget-ms 100] [--tiger-episodes 1000] [--no-tiger]
+        [--budget-ms 100] [--planner ta-despot] [--tiger-episodes 1000] [--no-tiger]
 
 Vehicle part: a closed loop on the pure model (the scenario's mission and ``T_t`` schedule, nominal
 or deviated moves drawn per step, 5 GPS fixes per step), timing each ``decide`` of DT-POMDP,
-TA-PBVI and TA-DESPOT (the last two with ``time_budget_s = --budget-ms`` on ``time.perf_counter``);
-prints p50/p99/max ms. Tiger part: PBVI's value from the uniform belief (V* = 19.371) and DESPOT's
+TA-PBVI and TA-DESPOT (the last two with ``time_budget_s = --budget-ms`` on ``time.perf_counter``;
+``--budget-ms 0``: no time budget, the planners' fixed default work as in the paper tables: TA-DESPOT
+200 trials, TA-PBVI 2 points per layer); prints wall p50/p99/max ms and the calling thread's CPU time
+p50/p99 (``time.thread_time``: robust to other processes' load). Tiger part: PBVI's value from the uniform belief (V* = 19.371) and DESPOT's
 discounted return over ``--tiger-episodes`` episodes of 100 steps, ± 95% CI (decisions planned
 afresh on the first 30 visits of each belief, then replayed from that pool).
 """
@@ -33,7 +35,7 @@ SCENARIO = {"usv": "usv-s2", "turtlebot": "rover-s2"}
 
 
 def planner_options(name: str, budget_s: float) -> dict:
-    if name == "dt-pomdp":
+    if name == "dt-pomdp" or budget_s <= 0.0:
         return {}
     return {"time_budget_s": budget_s, "clock": time.perf_counter}
 
@@ -48,6 +50,7 @@ def run_vehicle(vehicle: str, name: str, calls: int, seed: int, budget_s: float)
     tm = TransitionModel.from_profile(profile)
     sigma, step, dist = profile.gps.sigma_m, profile.decision_step_s, profile.disturbance
     decide_ms: list[float] = []
+    cpu_ms: list[float] = []
     while len(decide_ms) < calls:
         scorer = MissionScorer(mission, profile.reward)
         pos = np.array(mission.start, float)
@@ -56,9 +59,11 @@ def run_vehicle(vehicle: str, name: str, calls: int, seed: int, budget_s: float)
         while len(decide_ms) < calls and not scorer.progress.done and t_s < sc.duration_s:
             T_true = float(np.clip(sc.schedule(t_s), 0.0, 1.0))
             T_hat = float(np.clip(T_true + rng.normal(0, 0.05), 0.0, 1.0))
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             d = planner.decide(belief, t_s, T_hat, scorer.progress, rng)
             decide_ms.append((time.perf_counter() - t0) * 1e3)
+            cpu_ms.append((time.thread_time() - c0) * 1e3)
             theta = 0.0
             if rng.random() >= T_true:
                 theta = float(np.clip(rng.normal(0.0, dist.sigma_rad), -dist.clip_rad, dist.clip_rad))
@@ -76,6 +81,8 @@ def run_vehicle(vehicle: str, name: str, calls: int, seed: int, budget_s: float)
         "p50": float(np.percentile(dm, 50)),
         "p99": float(np.percentile(dm, 99)),
         "max": float(dm.max()),
+        "cpu_p50": float(np.percentile(cpu_ms, 50)),
+        "cpu_p99": float(np.percentile(cpu_ms, 99)),
         "calls": float(dm.size),
         "reached": float(scorer.progress.waypoints_reached),
     }
@@ -115,16 +122,22 @@ def main() -> None:
     ap.add_argument("--vehicle", action="append", choices=sorted(SCENARIO), help="repeatable; default both")
     ap.add_argument("--calls", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--budget-ms", type=float, default=100.0, help="TA-PBVI / TA-DESPOT time budget")
+    ap.add_argument("--budget-ms", type=float, default=100.0, help="TA-PBVI / TA-DESPOT time budget (0: none)")
+    ap.add_argument("--planner", action="append", choices=["dt-pomdp", "ta-pbvi", "ta-despot"],
+                    help="repeatable; default all three")
     ap.add_argument("--tiger-episodes", type=int, default=1000)
     ap.add_argument("--no-tiger", action="store_true")
     args = ap.parse_args()
-    print(f"{'vehicle':10s} {'planner':10s} {'calls':>5s} {'p50':>9s} {'p99':>9s} {'max':>9s}")
+    print(
+        f"{'vehicle':10s} {'planner':10s} {'calls':>5s} {'p50':>9s} {'p99':>9s} {'max':>9s}"
+        f" {'cpu p50':>9s} {'cpu p99':>9s}"
+    )
     for v in args.vehicle or ["usv", "turtlebot"]:
-        for name in ("dt-pomdp", "ta-pbvi", "ta-despot"):
+        for name in args.planner or ["dt-pomdp", "ta-pbvi", "ta-despot"]:
             r = run_vehicle(v, name, args.calls, args.seed, args.budget_ms / 1e3)
             print(
                 f"{v:10s} {name:10s} {int(r['calls']):5d} {r['p50']:7.1f}ms {r['p99']:7.1f}ms {r['max']:7.1f}ms"
+                f" {r['cpu_p50']:7.1f}ms {r['cpu_p99']:7.1f}ms"
             )
     if not args.no_tiger:
         tiger_figures(args.tiger_episodes, args.seed)

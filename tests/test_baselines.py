@@ -13,8 +13,11 @@ import pytest
 from tvpomdp_hil.belief import GridBelief
 from tvpomdp_hil.missions import corridor_mission, track_mission
 from tvpomdp_hil.model import TransitionModel
+from tvpomdp_hil.planning import despot
 from tvpomdp_hil.planning.base import Decision, Planner
 from tvpomdp_hil.planning.baselines import BASELINES, ESTIMATOR_FOR, make_baseline
+from tvpomdp_hil.planning.despot import ExplicitScenarioModel, despot_search, sample_particles
+from tvpomdp_hil.planning.tiger import FinitePOMDP
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.progress import MissionProgress, MissionScorer
 
@@ -202,3 +205,112 @@ def test_closed_loop_usv_follows_the_waypoints_at_full_T(name: str) -> None:
         b.update(pos + rng.normal(0, 0.5, 2), 0.5)
     pr = scorer.progress
     assert pr.goal_reached and pr.waypoints_reached >= 10, (pr.reached, pr.missed)
+
+
+# ------------------------------------------------ fast solver kernels against their straightforward form
+
+
+class _ReferenceTree(despot._Tree):
+    """DESPOT's node expansion as first written (one ``np.unique`` and one mask per observation of each
+    action): the oracle the batched grouping of :meth:`despot._Tree.expand` must reproduce exactly."""
+
+    def expand(self, node):  # type: ignore[no-untyped-def]
+        d = node.depth
+        acts = self.model.actions(d)
+        disc = self.model.gamma**d
+        children, new = [], []
+        rho = np.zeros(acts.size)
+        u = self.u[node.particles, d]
+        for i, a in enumerate(acts.tolist()):
+            ns, r, obs = self.model.step(node.states, self.t0 + d, a, u)
+            rho[i] = disc * float(r.sum()) / self.K
+            _, inv = np.unique(obs, return_inverse=True)
+            inv = inv.ravel()
+            kids = []
+            for g in range(int(inv.max()) + 1 if inv.size else 0):
+                m = inv == g
+                kids.append(despot._Node(node.particles[m], ns[m], d + 1, float(m.sum()) / self.K))
+            children.append(kids)
+            new.extend(kids)
+        self.leaf_bounds(new)
+        node.children, node.acts, node.rho = children, acts, rho
+        node.Ua, node.La, node.mua = np.empty(acts.size), np.empty(acts.size), np.empty(acts.size)
+        self.update(node)
+
+
+def _with_reference_tree(monkeypatch: pytest.MonkeyPatch, run):  # type: ignore[no-untyped-def]
+    with monkeypatch.context() as mp:
+        mp.setattr(despot, "_Tree", _ReferenceTree)
+        return run()
+
+
+def _random_pomdp(
+    rng: np.random.Generator, S: int = 7, A: int = 4, Z: int = 3, layers: int = 4
+) -> FinitePOMDP:
+    T = rng.dirichlet(np.full(S, 0.3), size=(layers, A, S))
+    O = rng.dirichlet(np.full(Z, 0.5), size=(A, S))  # noqa: E741
+    R = rng.normal(0.0, 1.0, (S, A))
+    return FinitePOMDP(T, O, R, 0.9, rng.dirichlet(np.ones(S)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_despot_kernel_matches_its_reference_on_random_pomdps(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    p = _random_pomdp(np.random.default_rng(seed))
+    model = ExplicitScenarioModel(p, rollout_depth=10)
+
+    def run() -> despot.DespotResult:
+        rng = np.random.default_rng(100 + seed)
+        return despot_search(model, sample_particles(p.b0, 50, rng), rng, t0=1, max_depth=12, max_trials=60)
+
+    ref = _with_reference_tree(monkeypatch, run)
+    new = run()
+    assert ref.trials > 1 and ref.nodes > len(ref.actions)  # a real tree was grown
+    assert (new.action, new.value, new.trials, new.nodes, new.gap) == (
+        ref.action,
+        ref.value,
+        ref.trials,
+        ref.nodes,
+        ref.gap,
+    )
+    for f in ("actions", "q_lower", "q_regularized", "q_upper"):
+        np.testing.assert_array_equal(getattr(new, f), getattr(ref, f))
+
+
+def _vehicle_inputs(vehicle: str, n: int, seed: int):  # type: ignore[no-untyped-def]
+    """``n`` seeded decision inputs along the vehicle's scenario-2 mission: belief, time, ``T̂``, progress."""
+    from tvpomdp_hil.scenarios import load_scenario
+
+    p = load_profile(vehicle)
+    sc = load_scenario({"usv": "usv-s2", "turtlebot": "rover-s2"}[vehicle])
+    m = sc.mission
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        i = int(rng.integers(0, len(m.waypoints) - 1))
+        at = np.asarray(m.waypoints[i], float) + rng.normal(0.0, 1.0, 2)
+        b = _belief(p, at, float(rng.uniform(0.3, 1.5)), m.leg_bearing(min(i, len(m.waypoints) - 2)))
+        out.append(
+            (b, k * p.decision_step_s, float(rng.uniform(0.5, 1.0)), MissionProgress(next_index=i + 1))
+        )
+    return p, m, out
+
+
+@pytest.mark.parametrize("vehicle", ["usv", "turtlebot"])
+def test_ta_despot_decisions_match_the_reference_kernel(
+    vehicle: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    p, m, inputs = _vehicle_inputs(vehicle, 4, 11)
+
+    def run() -> list[Decision]:
+        pl = make_baseline("ta-despot", max_trials=60)
+        pl.reset(m, p)
+        return [pl.decide(b, t, T, pr, np.random.default_rng(j)) for j, (b, t, T, pr) in enumerate(inputs)]
+
+    ref = _with_reference_tree(monkeypatch, run)
+    new = run()
+    assert sum(d.info["nodes"] for d in ref) > 4 * len(p.actions)  # beyond the root's children
+    for a, b in zip(ref, new, strict=True):
+        assert (b.action_index, b.value, b.info) == (a.action_index, a.value, a.info)
+        np.testing.assert_array_equal(b.q_values, a.q_values)

@@ -133,12 +133,16 @@ class _Tree:
         self.K = numbers.shape[0]
         self.nodes = 0
 
-    def leaf_bounds(self, nodes: list[_Node]) -> None:
+    def leaf_bounds(
+        self, nodes: list[_Node], states: np.ndarray | None = None, parts: np.ndarray | None = None
+    ) -> None:
+        """The model's bounds of new leaves (one depth); ``states``/``parts``: their scenarios concatenated, if at hand."""
         if not nodes:
             return
         depth = nodes[0].depth
-        states = np.concatenate([n.states for n in nodes])
-        parts = np.concatenate([n.particles for n in nodes])
+        if states is None or parts is None:
+            states = np.concatenate([n.states for n in nodes])
+            parts = np.concatenate([n.particles for n in nodes])
         groups = np.repeat(np.arange(len(nodes)), [n.states.size for n in nodes])
         up, lo = self.model.bounds(states, self.t0 + depth, self.u[parts, depth:], groups, len(nodes))
         disc = self.model.gamma**depth
@@ -152,29 +156,53 @@ class _Tree:
         d = node.depth
         acts = self.model.actions(d)
         disc = self.model.gamma**d
-        children: list[list[_Node]] = []
-        rho = np.zeros(acts.size)
-        new: list[_Node] = []
         u = self.u[node.particles, d]
+        n = node.states.size
+        rho = np.zeros(acts.size)
+        ns_all = np.empty((acts.size, n), np.int64)
+        obs_all = np.empty((acts.size, n), np.int64)
         for i, a in enumerate(acts.tolist()):
             ns, r, obs = self.model.step(node.states, self.t0 + d, a, u)
             rho[i] = disc * float(r.sum()) / self.K
-            _, inv = np.unique(obs, return_inverse=True)
-            inv = inv.ravel()
-            kids = []
-            for g in range(int(inv.max()) + 1 if inv.size else 0):
-                m = inv == g
-                kids.append(_Node(node.particles[m], ns[m], d + 1, float(m.sum()) / self.K))
-            children.append(kids)
-            new.extend(kids)
-        self.leaf_bounds(new)
-        node.children = children
+            ns_all[i] = ns
+            obs_all[i] = obs
+        node.children, states, parts = self._children(node, ns_all, obs_all)
+        self.leaf_bounds([c for kids in node.children for c in kids], states, parts)
         node.acts = acts
         node.rho = rho
         node.Ua = np.empty(acts.size)
         node.La = np.empty(acts.size)
         node.mua = np.empty(acts.size)
         self.update(node)
+
+    def _children(
+        self, node: _Node, ns_all: np.ndarray, obs_all: np.ndarray
+    ) -> tuple[list[list[_Node]], np.ndarray, np.ndarray]:
+        """Per action row, one child per distinct observation (ascending), its scenarios in node order;
+        and the children's states and particles concatenated in that order.
+
+        One stable sort of ``(action row, observation)`` over every row at once replaces a
+        ``np.unique`` and a mask per observation for each action (the same groups, the same order).
+        """
+        n_act, n = obs_all.shape
+        children: list[list[_Node]] = [[] for _ in range(n_act)]
+        if n == 0:
+            return children, ns_all.ravel(), node.particles[:0]
+        lo = int(obs_all.min())
+        span = int(obs_all.max()) - lo + 1
+        key = (np.arange(n_act, dtype=np.int64)[:, None] * span + (obs_all - lo)).ravel()
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+        ends = np.r_[starts[1:], ks.size]
+        col = order % n
+        parts = node.particles[col]
+        states = ns_all.ravel()[order]
+        depth = node.depth + 1
+        K = self.K
+        for a0, b0, row in zip(starts.tolist(), ends.tolist(), (ks[starts] // span).tolist(), strict=True):
+            children[row].append(_Node(parts[a0:b0], states[a0:b0], depth, (b0 - a0) / K))
+        return children, states, parts
 
     def update(self, node: _Node, i: int | None = None) -> None:
         """Back up a node's bounds from its children (all actions, or only action row ``i``)."""
