@@ -11,7 +11,7 @@ import os
 import random
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 
 import pytest
 
@@ -28,27 +28,25 @@ SPEEDUP = 10.0
 
 
 @pytest.fixture(scope="module")
-def rover() -> Iterator[SitlProcess]:
-    with SitlProcess(["--vehicle", "turtlebot", "--scenario", "rover-s1", "--speedup", str(SPEEDUP), "--seed", "3",
-                      "--link", "tcpin:127.0.0.1:0", "--link", "udpin:127.0.0.1:0", "--max-wall-s", "170"]) as s:
-        yield s
+def rover(start_module_sitl: Callable[[list[str]], SitlProcess]) -> SitlProcess:
+    """One rover for the module's tests (each gets a fresh GCS connection to it)."""
+    return start_module_sitl(["--vehicle", "turtlebot", "--scenario", "rover-s1", "--speedup", str(SPEEDUP), "--seed",
+                              "3", "--link", "tcpin:127.0.0.1:0", "--link", "udpin:127.0.0.1:0", "--max-wall-s", "170"])
 
 
 @pytest.fixture
-def gcs(rover: SitlProcess) -> Iterator[Gcs]:
-    g = Gcs(rover.tcp_url, speedup=SPEEDUP)
+def gcs(rover: SitlProcess, connect_gcs: Callable[..., Gcs]) -> Gcs:
+    g = connect_gcs(rover.tcp_url, speedup=SPEEDUP)
     g.fine_clock()
-    try:
-        yield g
-    finally:
-        g.close()
+    return g
 
 
 def test_handshake_heartbeat_and_autopilot_version(gcs: Gcs) -> None:
     hb = gcs.heartbeat(lambda m: m.custom_mode != 16)
     assert (hb.type, hb.autopilot, hb.mavlink_version) == (mavlink.MAV_TYPE_GROUND_ROVER, 3, 3)
     assert hb.get_srcComponent() == 1
-    assert hb.get_header().mlen and gcs.m.WIRE_PROTOCOL_VERSION == "2.0" or True
+    # a MAVLink 2 frame (magic 0xFD, unsigned) with the full 9-byte HEARTBEAT payload (no trailing zeros)
+    assert hb.get_msgbuf()[0] == 0xFD and hb.get_header().mlen == 9 and hb.get_header().incompat_flags == 0
     gcs.m.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
     seen: list[str] = []
     gcs.wait(lambda m: seen.append(m.get_type()) or m.get_type() == "AUTOPILOT_VERSION", 5)
@@ -237,8 +235,8 @@ def test_malformed_bytes_and_disconnects_do_not_kill_it(rover: SitlProcess, gcs:
     udp_port = int(rover.url("udpin").rsplit(":", 1)[1])
     u.sendto(b"\xfe\x09garbage" * 10, ("127.0.0.1", udp_port))
     u.close()
-    hb1 = gcs.heartbeat(lambda m: True)
-    assert hb1 is not None
+    hb1 = gcs.heartbeat(lambda m: True)  # still talking on the link that saw the garbage
+    assert (hb1.get_srcSystem(), hb1.autopilot) == (1, 3)
     other = Gcs(rover.url("udpin"), speedup=SPEEDUP)  # a second client on another link sees the vehicle too
     try:
         assert other.heartbeat(lambda m: True).autopilot == 3
@@ -251,67 +249,61 @@ def test_malformed_bytes_and_disconnects_do_not_kill_it(rover: SitlProcess, gcs:
 
 
 @pytest.mark.timeout(60)
-def test_prearm_failure_without_gps_then_force_arm() -> None:
-    with SitlProcess(["--vehicle", "turtlebot", "--speedup", "10", "--param", "SIM_GPS1_ENABLE=0", "--max-wall-s", "40"]) as s:
-        g = Gcs(s.tcp_url, speedup=10.0)
-        try:
-            g.heartbeat(lambda m: m.custom_mode == 0)
-            g.wait(lambda m: g.sim_s() > 6.0, 10)
-            assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_FAILED
-            pre = [t for t in g.texts if t[1].startswith("PreArm")]
-            text = pre[-1][1] if pre else g.text("PreArm", 5)[1]
-            assert text == "PreArm: Need 3D Fix"
-            sys_status = g.wait("SYS_STATUS", 5)
-            assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
-            assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989) == mavlink.MAV_RESULT_ACCEPTED
-            assert g.heartbeat(lambda m: m.base_mode & 128).base_mode == 65 + 128
-            assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
-        finally:
-            g.close()
+def test_prearm_failure_without_gps_then_force_arm(start_sitl: Callable[[list[str]], SitlProcess],
+                                                   connect_gcs: Callable[..., Gcs]) -> None:
+    s = start_sitl(["--vehicle", "turtlebot", "--speedup", "10", "--param", "SIM_GPS1_ENABLE=0", "--max-wall-s", "40"])
+    g = connect_gcs(s.tcp_url, speedup=10.0)
+    g.heartbeat(lambda m: m.custom_mode == 0)
+    g.wait(lambda m: g.sim_s() > 6.0, 10)
+    assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_FAILED
+    pre = [t for t in g.texts if t[1].startswith("PreArm")]
+    text = pre[-1][1] if pre else g.text("PreArm", 5)[1]
+    assert text == "PreArm: Need 3D Fix"
+    sys_status = g.wait("SYS_STATUS", 5)
+    assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989) == mavlink.MAV_RESULT_ACCEPTED
+    assert g.heartbeat(lambda m: m.base_mode & 128).base_mode == 65 + 128
+    assert g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
 
 
 @pytest.mark.timeout(90)
-def test_gcs_failsafe_fires_and_clears_as_recorded() -> None:
+def test_gcs_failsafe_fires_and_clears_as_recorded(start_sitl: Callable[[list[str]], SitlProcess],
+                                                   connect_gcs: Callable[..., Gcs]) -> None:
     k = 5.0
-    with SitlProcess(["--vehicle", "usv", "--speedup", str(k), "--max-wall-s", "60"]) as s:
-        g = Gcs(s.tcp_url, speedup=k)
-        try:
-            g.fine_clock()
-            g.wait_ready()
-            g.set_param("FS_GCS_ENABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
-            assert g.set_mode(15) == mavlink.MAV_RESULT_ACCEPTED
-            g.heartbeat(lambda m: m.custom_mode == 15)
-            g.heartbeats = False
-            t_last = g.last_hb_sim_s
-            txt = g.text("Radio Failsafe", 10)
-            dt = g.sim_s() - t_last
-            assert 6.2 <= dt <= 7.0, dt  # FS_GCS_TIMEOUT 5 s + FS_TIMEOUT 1.5 s (recorded: 6.53-6.58 s)
-            assert txt == (mavlink.MAV_SEVERITY_WARNING, "Radio Failsafe")
-            hb = g.heartbeat(lambda m: m.custom_mode == 4)
-            assert hb.system_status == mavlink.MAV_STATE_CRITICAL and hb.type == mavlink.MAV_TYPE_SURFACE_BOAT
-            g.heartbeats = True
-            g.text("GCS Failsafe Cleared", 10)
-            hb = g.heartbeat(lambda m: m.system_status == mavlink.MAV_STATE_STANDBY)
-            assert hb.custom_mode == 4  # the mode is not restored
-        finally:
-            g.close()
+    s = start_sitl(["--vehicle", "usv", "--speedup", str(k), "--max-wall-s", "60"])
+    g = connect_gcs(s.tcp_url, speedup=k)
+    g.fine_clock()
+    g.wait_ready()
+    g.set_param("FS_GCS_ENABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
+    assert g.set_mode(15) == mavlink.MAV_RESULT_ACCEPTED
+    g.heartbeat(lambda m: m.custom_mode == 15)
+    g.heartbeats = False
+    t_last = g.last_hb_sim_s
+    txt = g.text("Radio Failsafe", 10)
+    dt = g.sim_s() - t_last
+    assert 6.2 <= dt <= 7.0, dt  # FS_GCS_TIMEOUT 5 s + FS_TIMEOUT 1.5 s (recorded: 6.53-6.58 s)
+    assert txt == (mavlink.MAV_SEVERITY_WARNING, "Radio Failsafe")
+    hb = g.heartbeat(lambda m: m.custom_mode == 4)
+    assert hb.system_status == mavlink.MAV_STATE_CRITICAL and hb.type == mavlink.MAV_TYPE_SURFACE_BOAT
+    g.heartbeats = True
+    g.text("GCS Failsafe Cleared", 10)
+    hb = g.heartbeat(lambda m: m.system_status == mavlink.MAV_STATE_STANDBY)
+    assert hb.custom_mode == 4  # the mode is not restored
 
 
 @pytest.mark.timeout(60)
-def test_sysid_flag_changes_the_vehicle_id_and_what_it_answers() -> None:
-    with SitlProcess(["--vehicle", "turtlebot", "--speedup", "10", "--sysid", "7", "--max-wall-s", "30"]) as s:
-        g = Gcs(s.tcp_url, speedup=10.0)
-        try:
-            hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 7, 5)
-            assert hb.autopilot == 3
-            g.m.mav.command_long_send(7, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
-            ack = g.wait("COMMAND_ACK", 5)
-            assert ack.get_srcSystem() == 7 and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
-            g.m.mav.command_long_send(1, 1, 31998, 0, 0, 0, 0, 0, 0, 0, 0)  # addressed to another vehicle
-            with pytest.raises(AssertionError):
-                g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 31998, 1.0)
-        finally:
-            g.close()
+def test_sysid_flag_changes_the_vehicle_id_and_what_it_answers(start_sitl: Callable[[list[str]], SitlProcess],
+                                                               connect_gcs: Callable[..., Gcs]) -> None:
+    s = start_sitl(["--vehicle", "turtlebot", "--speedup", "10", "--sysid", "7", "--max-wall-s", "30"])
+    g = connect_gcs(s.tcp_url, speedup=10.0)
+    hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 7, 5)
+    assert hb.autopilot == 3
+    g.m.mav.command_long_send(7, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = g.wait("COMMAND_ACK", 5)
+    assert ack.get_srcSystem() == 7 and ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    g.m.mav.command_long_send(1, 1, 31998, 0, 0, 0, 0, 0, 0, 0, 0)  # addressed to another vehicle
+    with pytest.raises(AssertionError):
+        g.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 31998, 1.0)
 
 
 HANDLED = ["HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_READ", "PARAM_SET",
@@ -353,36 +345,35 @@ def _random_message(rng: random.Random, name: str) -> mavlink.MAVLink_message:
 
 
 @pytest.mark.timeout(90)
-def test_random_and_hostile_messages_never_stop_the_vehicle() -> None:
+def test_random_and_hostile_messages_never_stop_the_vehicle(start_sitl: Callable[[list[str]], SitlProcess],
+                                                            connect_gcs: Callable[..., Gcs]) -> None:
     rng = random.Random(1234)
-    with SitlProcess(["--vehicle", "usv", "--speedup", "10", "--max-wall-s", "60"]) as s:
-        g = Gcs(s.tcp_url, speedup=10.0)
+    s = start_sitl(["--vehicle", "usv", "--speedup", "10", "--max-wall-s", "60"])
+    g = connect_gcs(s.tcp_url, speedup=10.0)
+    g.wait_ready()
+    g.set_mode(15)
+    g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    sent = 0
+    for _ in range(1500):
+        name = rng.choice(HANDLED)
         try:
-            g.wait_ready()
-            g.set_mode(15)
-            g.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            sent = 0
-            for _ in range(1500):
-                name = rng.choice(HANDLED)
-                try:
-                    msg = _random_message(rng, name)
-                    g.m.mav.send(msg)
-                    sent += 1
-                except Exception:  # pymavlink itself refuses some values; those never reach the wire
-                    continue
-                if sent % 50 == 0:
-                    g.pump(0.001)
-            assert sent > 1000
-            g.m.mav.request_data_stream_send(1, 1, 0, 4, 1)  # the fuzz may have switched streams off
-            t_drain = time.monotonic()
-            while time.monotonic() - t_drain < 1.0:  # let the fuzz's own replies go by
-                g.pump(0.01)
-            g.fine_clock()
-            t0 = g.sim_s()
-            g.wait(lambda m: m.get_type() == "HEARTBEAT" and g.sim_s() > t0 + 2.0, 10)
-            assert s.proc is not None and s.proc.poll() is None
-            assert g.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED  # still answering
-        finally:
-            g.close()
-        assert not any("Traceback" in line for line in s.lines), "\n".join(s.lines[-20:])
+            msg = _random_message(rng, name)
+            g.m.mav.send(msg)
+            sent += 1
+        except Exception:  # pymavlink itself refuses some values; those never reach the wire
+            continue
+        if sent % 50 == 0:
+            g.pump(0.001)
+    assert sent > 1000
+    g.m.mav.request_data_stream_send(1, 1, 0, 4, 1)  # the fuzz may have switched streams off
+    t_drain = time.monotonic()
+    while time.monotonic() - t_drain < 1.0:  # let the fuzz's own replies go by
+        g.pump(0.01)
+    g.fine_clock()
+    t0 = g.sim_s()
+    g.wait(lambda m: m.get_type() == "HEARTBEAT" and g.sim_s() > t0 + 2.0, 10)
+    assert s.proc is not None and s.proc.poll() is None
+    assert g.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED  # still answering
+    s.stop()  # all of its output, shutdown included
+    assert not any("Traceback" in line for line in s.lines), "\n".join(s.lines[-20:])
 
