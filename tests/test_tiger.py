@@ -175,3 +175,44 @@ def test_despot_return_on_tiger_contains_the_optimum() -> None:
     mean, half = mean_ci(returns)
     assert mean - half <= TIGER_OPTIMUM <= mean + half, (mean, half)
     assert policy.planned >= 150
+
+
+# ------------------------------------------------------ the point backup against its straightforward form
+
+
+def _reference_point_backup(p: FinitePOMDP, B: np.ndarray, alphas: AlphaSet, t: int = 0) -> AlphaSet:
+    """The point backup as first written (einsum projections, ``np.unique(axis=0)``): the oracle."""
+    T = p.transition(t)
+    G = np.einsum("ast,ato,kt->aoks", T, p.O, alphas.vectors, optimize=True)
+    score = np.einsum("ns,aoks->naok", B, G, optimize=True)
+    best = np.argmax(score, axis=3)
+    A, Z = G.shape[:2]
+    chosen = G[np.arange(A)[None, :, None], np.arange(Z)[None, None, :], best]
+    cand = p.R.T[None] + p.gamma * chosen.sum(axis=2)
+    a_best = np.argmax(np.einsum("ns,nas->na", B, cand), axis=1)
+    vectors = cand[np.arange(B.shape[0]), a_best]
+    _, first = np.unique(np.round(vectors, 12), axis=0, return_index=True)
+    first = np.sort(first)
+    return AlphaSet(vectors[first], a_best[first].astype(np.int64))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_point_backup_matches_its_reference_on_random_pomdps(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    S, A, Z, L = 6, 4, 3, 3
+    p = FinitePOMDP(
+        rng.dirichlet(np.full(S, 0.4), size=(L, A, S)),
+        rng.dirichlet(np.full(Z, 0.6), size=(A, S)),
+        rng.normal(0.0, 1.0, (S, A)),
+        0.9,
+        rng.dirichlet(np.ones(S)),
+    )
+    B = rng.dirichlet(np.full(S, 0.5), size=20)
+    alphas = AlphaSet(rng.normal(0.0, 3.0, (7, S)), rng.integers(0, A, 7))
+    for t in range(L + 1):  # repeated backups, every layer and the held last one
+        ref = _reference_point_backup(p, B, alphas, t)
+        new = point_backup(p, B, alphas, t)
+        assert len(ref) > 1
+        np.testing.assert_allclose(new.vectors, ref.vectors, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(new.actions, ref.actions)
+        alphas = new

@@ -67,25 +67,44 @@ def blind_lower_bound(pomdp: FinitePOMDP) -> AlphaSet:
     return AlphaSet(v, np.zeros(1, np.int64))
 
 
+def _projections(pomdp: FinitePOMDP, vectors: np.ndarray, t: int) -> np.ndarray:
+    """``G[a, o, k, s] = Σ_s' T_t[a, s, s'] O[a, s', o] α_k(s')`` as one batched matmul ``(A, Z, K, S)``.
+
+    A matmul over ``(a, o)`` instead of ``einsum(..., optimize=True)``: the same ``A·Z·K·S²`` products
+    without einsum's path search, which cost more than the contraction itself on small models.
+    """
+    T = pomdp.transition(t)
+    weighted = np.transpose(pomdp.O, (0, 2, 1))[:, :, None, :] * vectors[None, None]  # (A, Z, K, S')
+    return np.matmul(weighted, np.transpose(T, (0, 2, 1))[:, None])
+
+
+def _first_unique_rows(x: np.ndarray) -> np.ndarray:
+    """Indices of the first occurrence of each distinct row of ``x``, ascending (``np.unique(axis=0)``'s
+    ``return_index``, sorted; a stable lexsort does it without the structured-view copy)."""
+    if x.shape[0] <= 1:
+        return np.arange(x.shape[0])
+    order = np.lexsort(x.T[::-1])
+    xs = x[order]
+    new = np.empty(xs.shape[0], bool)
+    new[0] = True
+    np.any(xs[1:] != xs[:-1], axis=1, out=new[1:])
+    return np.sort(order[new])
+
+
 def point_backup(pomdp: FinitePOMDP, beliefs: np.ndarray, alphas: AlphaSet, t: int = 0) -> AlphaSet:
     """One point-based backup of ``alphas`` (the values at ``t + 1``) at ``beliefs`` ``(N, S)`` under ``T_t``."""
     B = np.atleast_2d(beliefs)
-    T = pomdp.transition(t)
-    # G[a, o, k, s] = Σ_s' T[a, s, s'] O[a, s', o] α_k(s')
-    G = np.einsum("ast,ato,kt->aoks", T, pomdp.O, alphas.vectors, optimize=True)
-    score = np.einsum("ns,aoks->naok", B, G, optimize=True)
-    best = np.argmax(score, axis=3)  # (N, A, Z)
+    G = _projections(pomdp, alphas.vectors, t)  # (A, Z, K, S)
     A, Z = G.shape[:2]
-    a_idx = np.arange(A)[None, :, None]
-    o_idx = np.arange(Z)[None, None, :]
-    chosen = G[a_idx, o_idx, best]  # (N, A, Z, S)
-    cand = pomdp.R.T[None] + pomdp.gamma * chosen.sum(axis=2)  # (N, A, S)
-    vals = np.einsum("ns,nas->na", B, cand)
-    a_best = np.argmax(vals, axis=1)
-    vectors = cand[np.arange(B.shape[0]), a_best]
-    uniq, first = np.unique(np.round(vectors, 12), axis=0, return_index=True)
-    del uniq
-    first = np.sort(first)
+    best = np.argmax(np.matmul(G, B.T), axis=2)  # (A, Z, N): the best projected vector per point
+    a_idx = np.arange(A)[:, None, None]
+    o_idx = np.arange(Z)[None, :, None]
+    chosen = G[a_idx, o_idx, best].sum(axis=1)  # (A, N, S)
+    cand = pomdp.R.T[:, None, :] + pomdp.gamma * chosen  # (A, N, S)
+    vals = np.sum(cand * B[None], axis=2)  # (A, N)
+    a_best = np.argmax(vals, axis=0)
+    vectors = cand[a_best, np.arange(B.shape[0])]
+    first = _first_unique_rows(np.round(vectors, 12))
     return AlphaSet(vectors[first], a_best[first].astype(np.int64))
 
 
