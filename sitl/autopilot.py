@@ -168,6 +168,7 @@ class Autopilot:
         self.nav_target: tuple[float, float] | None = None  # current location target of any mode
         self.mission_wps: list[tuple[float, float]] = []  # AUTO: seq 1.. as local NE
         self.mission_seq = 0
+        self.leg_origin: tuple[float, float] | None = None  # AUTO: start of the current leg (local NE)
         self.speed_override_mps: float | None = None
         self.rc: RcOverride | None = None
         self.demand_speed_mps = 0.0
@@ -256,6 +257,7 @@ class Autopilot:
         elif mode == Mode.AUTO:
             if self.mission_seq < 1:
                 self.mission_seq = 1
+            self._leg_from_here()
             self._auto_target()
         self._event("mode", int(mode))
         return True
@@ -470,8 +472,13 @@ class Autopilot:
         self.mission_seq = seq
         self._event("mission_current", seq)
         if self.mode == Mode.AUTO:
+            self._leg_from_here()
             self._auto_target()
         return True
+
+    def _leg_from_here(self) -> None:
+        e = self.est
+        self.leg_origin = (e.north_m, e.east_m) if e is not None else None
 
     def _auto_target(self) -> None:
         if 1 <= self.mission_seq <= len(self.mission_wps):
@@ -587,7 +594,9 @@ class Autopilot:
             if self.lim.is_boat:
                 return self._loiter(est, (self.target.north_m, self.target.east_m))
             return 0.0, None, 0.0
-        if m in (Mode.RTL, Mode.SMART_RTL, Mode.AUTO) and self.nav_target is not None:
+        if m == Mode.AUTO and self.nav_target is not None:
+            return self._follow_leg(est)
+        if m in (Mode.RTL, Mode.SMART_RTL) and self.nav_target is not None:
             return self._goto(est, self.nav_target, arrival=True)
         if m in (Mode.RTL, Mode.SMART_RTL, Mode.AUTO) and self.lim.is_boat and self.target is not None:
             return self._loiter(est, (self.target.north_m, self.target.east_m))
@@ -605,6 +614,73 @@ class Autopilot:
         if not self.lim.is_boat and abs(wrap_pi(bearing - est.yaw_rad)) > math.radians(self.p.get("WP_PIVOT_ANGLE", 60)):
             speed = 0.0  # pivot turn on the spot
         return speed, bearing, None
+
+    # ------------------------------------------------------------------ AUTO: path following
+    def _follow_leg(self, est: NavEstimate) -> tuple[float, float | None, float | None]:
+        """AUTO along the leg from :attr:`leg_origin` to the current mission item.
+
+        The item counts as reached within ``WP_RADIUS`` of it, or once the vehicle has passed it
+        (its along-leg position beyond the item, as ArduPilot's ``location_passed_point``); the next
+        leg then starts at the item. Speed: ``WP_SPEED`` (or a DO_CHANGE_SPEED), limited so the
+        vehicle can slow at ``ATC_DECEL_MAX`` (``ATC_ACCEL_MAX`` when 0) to the speed it may carry
+        through the corner at the item (0 at the last one) — the corner speed keeps a turn of
+        angle Δ within ``WP_RADIUS`` of the item: radius ``r = WP_RADIUS / (1 − cos Δ)``,
+        ``v ≤ √(ATC_TURN_MAX_G·g·r)`` and ``v ≤ ω_max·r``. Cross-track: the velocity demand is the
+        along-leg velocity plus ``PSC_POS_P`` × the offset back to the leg (ArduPilot 4.3+'s
+        position controller with its path's feed-forward, without the S-curve shaping); the
+        heading is that velocity's direction, and a rover pivots on the spot beyond ``WP_PIVOT_ANGLE``.
+        """
+        for _ in range(len(self.mission_wps) + 1):  # several items may be passed in one iteration
+            dest = self.nav_target
+            if dest is None:
+                return 0.0, None, 0.0
+            origin = self.leg_origin or (est.north_m, est.east_m)
+            dn, de = dest[0] - est.north_m, dest[1] - est.east_m
+            ln, le = dest[0] - origin[0], dest[1] - origin[1]
+            length = math.hypot(ln, le)
+            along = ((est.north_m - origin[0]) * ln + (est.east_m - origin[1]) * le) / length if length > 1e-6 else 0.0
+            if math.hypot(dn, de) <= max(self.p.get("WP_RADIUS", 2.0), 0.1) or (length > 1e-6 and along >= length):
+                self._arrived(dest)
+                if self.mode != Mode.AUTO or self.nav_target is None:
+                    return 0.0, None, 0.0
+                continue
+            break
+        else:  # pragma: no cover - every item passed at once
+            return 0.0, None, 0.0
+        radius = max(self.p.get("WP_RADIUS", 2.0), 0.1)
+        cruise = self.speed_override_mps if self.speed_override_mps else self.wp_speed
+        cruise = min(cruise, self.lim.max_speed_mps)
+        final = self._corner_speed(origin, dest, radius, cruise)
+        decel = self.p.get("ATC_DECEL_MAX", 0.0) or self.p.get("ATC_ACCEL_MAX", 1.0)
+        to_go = max(length - along, 0.0) if length > 1e-6 else math.hypot(dn, de)
+        speed = min(cruise, math.sqrt(final * final + 2.0 * max(decel, 0.05) * to_go))
+        if length > 1e-6:
+            un, ue = ln / length, le / length
+            cross = (est.north_m - origin[0]) * -ue + (est.east_m - origin[1]) * un  # right of the leg, m
+            kp = max(self.p.get("PSC_POS_P", 0.2), 0.0)
+            vn, ve = un * speed + ue * kp * cross, ue * speed - un * kp * cross
+        else:
+            vn, ve = dn, de
+        heading = math.atan2(ve, vn)
+        speed = min(math.hypot(vn, ve), cruise)
+        if not self.lim.is_boat and abs(wrap_pi(heading - est.yaw_rad)) > math.radians(self.p.get("WP_PIVOT_ANGLE", 60)):
+            speed = 0.0  # pivot turn on the spot
+        return speed, heading, None
+
+    def _corner_speed(self, origin: tuple[float, float], dest: tuple[float, float], radius: float, cruise: float) -> float:
+        """Speed the vehicle may carry through ``dest`` into the next leg (0 at the last item)."""
+        seq = self.mission_seq
+        if seq >= len(self.mission_wps):
+            return 0.0
+        nxt = self.mission_wps[seq]  # item seq + 1
+        a = math.atan2(dest[1] - origin[1], dest[0] - origin[0])
+        b = math.atan2(nxt[1] - dest[1], nxt[0] - dest[0])
+        turn = abs(wrap_pi(b - a))
+        if turn < 1e-3:
+            return cruise
+        r = radius / max(1.0 - math.cos(turn), 1e-9)
+        lateral = max(self.p.get("ATC_TURN_MAX_G", 0.6), 0.01) * 9.80665
+        return min(cruise, math.sqrt(lateral * r), self.lim.yaw_rate_max_rad_s * r)
 
     def _loiter(self, est: NavEstimate, pt: tuple[float, float]) -> tuple[float, float | None, float | None]:
         dn, de = pt[0] - est.north_m, pt[1] - est.east_m
@@ -627,6 +703,7 @@ class Autopilot:
             self._stop_at(pt)
         elif m == Mode.AUTO:
             self._event("reached", self.mission_seq)
+            self.leg_origin = pt
             if self.mission_seq < len(self.mission_wps):
                 self.mission_seq += 1
                 self._event("mission_current", self.mission_seq)

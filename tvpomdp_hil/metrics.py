@@ -36,6 +36,9 @@ from .progress import MissionScorer
 
 TRACK = "/track"
 """The controller's filtered position (ENU m) after each accepted fix, ``tvpomdp.Track``."""
+AUTO_STEP = "/auto/step"
+"""A decision-step boundary of a run flown in the autopilot's AUTO mode (no decision of ours):
+scored like a decision step (cost, step count) without an estimate (:mod:`tvpomdp_hil.automission`)."""
 
 
 @dataclass
@@ -85,12 +88,16 @@ class RunMetrics:
 
     def on_decision(self, t_s: float, T_hat: float, latency_ms: float | None) -> None:
         """A decision step: charge its step cost, and its estimation error when truth is known."""
-        self.decisions += 1
-        self._seen(t_s)
         if latency_ms is not None:
             self.latencies_ms.append(latency_ms)
         if self.truth_T is not None:
             self.errors.append(abs(T_hat - self.truth_T))
+        self.on_step(t_s)
+
+    def on_step(self, t_s: float) -> None:
+        """A decision step's scoring without an estimate: its step cost, on the scored positions."""
+        self.decisions += 1
+        self._seen(t_s)
         if self.truth_position is not None:
             self.truth_scorer.step(*self.truth_position)
         if self.estimate_position is not None:
@@ -111,6 +118,8 @@ class RunMetrics:
             self.on_truth_position(t_ns / 1e9, e, n)
         elif topic == topics.DECISION:
             self.on_decision(data["t_s"], float(data["T_hat"]), data.get("latency_ms"))
+        elif topic == AUTO_STEP:
+            self.on_step(data["t_s"])
 
     def on_track(self, t_s: float, east_m: float, north_m: float) -> None:
         """The controller's filtered position after an accepted fix: advances the estimate-based score."""

@@ -25,12 +25,13 @@ from .errors import ConfigError, LogError
 from .geodesy import GeoOrigin
 from .mcaplog import topics
 from .mcaplog.reader import LogReader, decode_metadata_value
-from .metrics import TRACK, RunMetrics, mission_from_metadata
+from .metrics import AUTO_STEP, TRACK, RunMetrics, mission_from_metadata
 from .missions import Mission
 from .profiles import VehicleProfile, profile_from_dict
 
 REPLAY_TOPICS = [
     topics.FIX, topics.FIX_REJECTED, topics.TRUTH_POSITION, topics.TRUTH_T, topics.ESTIMATE, topics.DECISION, TRACK,
+    AUTO_STEP,
 ]
 
 

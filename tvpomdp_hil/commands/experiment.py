@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from ..experiment import ExperimentConfig, run_experiment
-from ..experiment.spec import PLANNERS, load_planner_options
+from ..experiment.spec import PLANNERS, REFERENCE_ROWS, load_planner_options
 
 NAME = "experiment"
 HELP = "run the paper's comparison (scenario x planner x seed SITL missions) and tabulate it"
@@ -31,7 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="out/experiment", metavar="DIR", help="output directory (default out/experiment)")
     p.add_argument("--planners", default=None, metavar="A,B",
                    help=f"comma-separated planner names (default: every available one of {','.join(PLANNERS)}; "
-                        "unavailable ones are then skipped with a note)")
+                        "unavailable ones are then skipped with a note); reference rows on request: "
+                        f"{','.join(REFERENCE_ROWS)} (oracle: true T_t from the SITL; nominal: T-hat fixed at "
+                        "the prior; autopilot-auto: the mission flown in the autopilot's AUTO mode)")
     p.add_argument("--scenario", action="append", default=[], metavar="FILE",
                    help="a scenario TOML of your own (repeatable; its own table section), or a paper scenario by name (usv-s2)")
     p.add_argument("--duration", type=float, default=None, metavar="S",

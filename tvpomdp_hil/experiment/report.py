@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from .spec import PAPER, PLANNER_LABELS, PLANNERS, TABLES, TASK_METRIC
+from .spec import AUTO_PLANNER, PAPER, PLANNER_LABELS, PLANNERS, TABLES, TASK_METRIC
 
 SUMMARY_COLUMNS = (
     "mae", "waypoints_reached", "waypoints_total", "goal_reached", "goal_distance_m", "cost", "reward", "unsafe_steps",
@@ -81,6 +81,93 @@ def mean_ci(values: Iterable[float | None], confidence: float = 0.95) -> tuple[f
         return float(v[0]), None, 1
     half = float(stats.t.ppf(0.5 + confidence / 2.0, n - 1) * v.std(ddof=1) / math.sqrt(n))
     return float(v.mean()), half, n
+
+
+def paired_difference(a: dict[int, float], b: dict[int, float], confidence: float = 0.95
+                      ) -> tuple[float, float | None, int, str]:
+    """Mean of ``a − b`` with its CI half-width, the number of runs it rests on and the method.
+
+    ``a``, ``b`` map seed → metric. With at least two seeds in common the difference is paired by
+    seed (every planner meets the same disturbance draws for a seed: common random numbers) and the
+    interval is the t-interval of the per-seed differences; otherwise it is Welch's interval for
+    two independent samples. ``None`` half-width when neither can be formed.
+    """
+    fa = {k: float(v) for k, v in a.items() if v is not None and math.isfinite(float(v))}
+    fb = {k: float(v) for k, v in b.items() if v is not None and math.isfinite(float(v))}
+    common = sorted(set(fa) & set(fb))
+    if len(common) >= 2:
+        mean, half, n = mean_ci([fa[k] - fb[k] for k in common], confidence)
+        return mean, half, n, "paired"
+    va, vb = np.array(list(fa.values())), np.array(list(fb.values()))
+    if va.size == 0 or vb.size == 0:
+        return math.nan, None, 0, "none"
+    mean = float(va.mean() - vb.mean())
+    if va.size < 2 or vb.size < 2:
+        return mean, None, int(min(va.size, vb.size)), "welch"
+    qa, qb = va.var(ddof=1) / va.size, vb.var(ddof=1) / vb.size
+    se = math.sqrt(qa + qb)
+    if se == 0.0:
+        return mean, 0.0, int(min(va.size, vb.size)), "welch"
+    df = (qa + qb) ** 2 / (qa**2 / (va.size - 1) + qb**2 / (vb.size - 1))
+    return mean, float(stats.t.ppf(0.5 + confidence / 2.0, df) * se), int(min(va.size, vb.size)), "welch"
+
+
+def _by_seed(rows: list[dict[str, Any]], scenario: str, planner: str, key: str) -> dict[int, float]:
+    return {int(r["seed"]): r.get(key) for r in _ok(rows, scenario, planner)}
+
+
+def gap_table(rows: list[dict[str, Any]], scenarios: list[dict[str, Any]], a: str, b: str) -> list[str]:
+    """Per scenario: the task metric of ``a`` and ``b`` and their difference ``a − b`` with its 95 % CI."""
+    la, lb = PLANNER_LABELS.get(a, a), PLANNER_LABELS.get(b, b)
+    lines = [f"| Scenario | task metric | {la} | {lb} | {a} − {b} (95 % CI) | runs | CI | gap / half-width |",
+             "|---|---|---|---|---|---|---|---|"]
+    for sc in scenarios:
+        metric, metric_name = TASK_METRIC[sc["kind"]]
+        ra, rb = _by_seed(rows, sc["name"], a, metric), _by_seed(rows, sc["name"], b, metric)
+        if not ra and not rb:
+            continue
+        ma, ha, _ = mean_ci(ra.values())
+        mb, hb, _ = mean_ci(rb.values())
+        mean, half, n, method = paired_difference(ra, rb)
+
+        def cell(m: float, h: float | None) -> str:
+            return "—" if math.isnan(m) else f"{m:.1f} ± " + ("n/a" if h is None else f"{h:.1f}")
+
+        ratio = f"{abs(mean) / half:.2f}" if half and not math.isnan(mean) else "n/a"
+        lines.append(f"| {sc['name']} | {metric_name} | {cell(ma, ha)} | {cell(mb, hb)} | {cell(mean, half)} | {n} | "
+                     f"{method} | {ratio} |")
+    return lines
+
+
+GAP_NOTE = ("Differences are paired by seed when both rows ran the same seeds: seed k gives every planner "
+            "the same disturbance draws (the SITL draws period j's course deviation from its own stream "
+            "SeedSequence([k, 'dist', j]), periods counted from arming), so the per-seed difference removes "
+            "the draws' effect; otherwise Welch's interval. The GPS noise stream is seeded too, but which "
+            "noise falls on which mission second depends on when the vehicle armed.")
+
+
+def reference_sections(rows: list[dict[str, Any]], meta: dict[str, Any]) -> list[str]:
+    """``oracle − nominal`` per scenario (what a perfect ``T̂_t`` buys the MPSE planner), and every other
+    planner against the autopilot's AUTO mode, when those rows ran."""
+    planners = list(meta["planners"])
+    scenarios = list(meta["scenarios"])
+    out: list[str] = []
+    if "oracle" in planners and "nominal" in planners:
+        out += ["## What knowing T_t is worth: oracle − nominal", "",
+                "The MPSE planner fed the SITL's true T_t (oracle) against the same planner with T̂ fixed at "
+                "the prior (nominal); task metric: waypoints followed (USV), cost incurred (rover; higher is "
+                "better). " + GAP_NOTE, ""]
+        out += gap_table(rows, scenarios, "oracle", "nominal") + [""]
+    if AUTO_PLANNER in planners:
+        others = [p for p in planners if p != AUTO_PLANNER]
+        out += ["## Against the autopilot's own AUTO mode", "",
+                "The scenario's mission uploaded and flown in AUTO (WP_RADIUS, WP_SPEED, path following) "
+                "under the same disturbances; a positive difference means the planner did better than AUTO. "
+                + GAP_NOTE, ""]
+        for p in others:
+            out += [f"### {PLANNER_LABELS.get(p, p)} − AUTO", ""]
+            out += gap_table(rows, scenarios, p, AUTO_PLANNER) + [""]
+    return out
 
 
 def format_cell(values: list[Any], digits: int, seeds: int, paper: float | None, paper_digits: int) -> str:
@@ -176,6 +263,7 @@ def markdown_report(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         out += [f"## {s['name']} (user scenario, {s['source']}): MAE of T̂_t / {TASK_METRIC[s['kind']][1]}", ""]
         out += section_table(rows, [(s["name"], s["name"])], planners_run, s["kind"], seeds, with_paper=False)
         out += [""]
+    out += reference_sections(rows, meta)
     out += ["## Decision latency and wall time per run", ""]
     out += latency_table(rows, planners_run, scenarios_run)
     out += [""]

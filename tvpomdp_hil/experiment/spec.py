@@ -26,7 +26,16 @@ from ..scenarios import load_scenario
 PLANNERS: tuple[str, ...] = ("mpse", "dt-pomdp", "ta-despot", "ta-pbvi")
 """Every planner the harness knows, in the paper's row order."""
 
-PLANNER_LABELS = {"mpse": "MPSE", "dt-pomdp": "DT-POMDP", "ta-despot": "TA-DESPOT", "ta-pbvi": "TA-PBVI"}
+PLANNER_LABELS = {"mpse": "MPSE", "dt-pomdp": "DT-POMDP", "ta-despot": "TA-DESPOT", "ta-pbvi": "TA-PBVI",
+                  "oracle": "oracle (true T_t)", "nominal": "nominal (T̂ = prior)", "autopilot-auto": "autopilot AUTO"}
+
+AUTO_PLANNER = "autopilot-auto"
+"""Not a planner of ours: the scenario's mission uploaded and flown in the autopilot's AUTO mode
+(:mod:`tvpomdp_hil.automission`), under the same disturbance draws."""
+
+REFERENCE_ROWS: tuple[str, ...] = ("oracle", "nominal", AUTO_PLANNER)
+"""Labelled reference rows, selectable with ``--planners`` but not run by default: ``oracle`` (the MPSE
+planner on the SITL's true ``T_t``), ``nominal`` (``T̂`` fixed at the prior) and the autopilot's AUTO."""
 
 TABLES: dict[str, tuple[str, ...]] = {"usv": ("usv-s1", "usv-s2"), "rover": ("rover-s1", "rover-s2", "rover-s3")}
 """The paper's Table I (USV) and Table II (rover) and their scenarios, in column order."""
@@ -167,6 +176,9 @@ def planner_status(name: str, options: dict[str, Any] | None = None) -> str | No
     """``None`` if ``make_planner(name, **options)`` builds a planner here, else the reason it does not."""
     from ..planning import make_planner
 
+    if name == AUTO_PLANNER:
+        return None if not options else f"{AUTO_PLANNER} takes no options (got {sorted(options)})"
+
     try:
         make_planner(name, **with_clock(options))
     except (ValueError, TypeError, ImportError) as exc:
@@ -239,7 +251,8 @@ def plan_runs(
                 run_id = f"{sc.name}-{planner}-seed{seed}"
                 specs.append(RunSpec(
                     run_id=run_id, table=sc.table, scenario=sc.name, scenario_source=sc.source, vehicle=sc.vehicle,
-                    kind=sc.kind, planner=planner, estimator=ESTIMATOR_FOR_PLANNER.get(planner, "mpse"), seed=seed,
+                    kind=sc.kind, planner=planner, seed=seed,
+                    estimator="none" if planner == AUTO_PLANNER else ESTIMATOR_FOR_PLANNER.get(planner, "mpse"),
                     duration_s=duration, wall_limit_s=limit, log_path=str(logs / f"{run_id}.mcap"),
                     planner_options=dict((planner_options or {}).get(planner, {})),
                     scenario_toml=scenario_toml, profile_toml=profile_toml, series=series,

@@ -114,15 +114,15 @@ def _fly(spec: RunSpec, t0: float) -> dict[str, Any]:
 def _fly_files(spec: RunSpec, t0: float, scenario: Scenario, profile: VehicleProfile) -> dict[str, Any]:
     from sitl.testing import SitlProcess
 
-    from ..controller import BrainSettings, MissionController
+    from ..controller import BrainSettings
     from ..session import RunOptions, run_mission
-    from .spec import with_clock
+    from .spec import AUTO_PLANNER, with_clock
 
     settings = BrainSettings(planner=spec.planner, estimator=spec.estimator,
                              planner_options=with_clock(spec.planner_options), seed=spec.seed)
     deadline = t0 + spec.wall_limit_s
 
-    def tick(_t: float, _c: MissionController) -> None:
+    def tick(_t: float, _c: object) -> None:
         if time.monotonic() > deadline:
             raise RunTimeout(f"wall-time limit ({spec.wall_limit_s:g} s) reached at mission time {_t:.0f} s")
 
@@ -133,7 +133,12 @@ def _fly_files(spec: RunSpec, t0: float, scenario: Scenario, profile: VehiclePro
         options = RunOptions(connect_url=sitl.tcp_url, duration_s=spec.duration_s, brain=settings, lockstep=True,
                              log_path=Path(spec.log_path), scenario=scenario.name,
                              extra_metadata={"experiment_run": spec.run_id})
-        result = run_mission(profile, scenario.mission, options, on_tick=tick)
+        if spec.planner == AUTO_PLANNER:  # the autopilot flies the mission itself (no brain runs)
+            from ..automission import run_auto_mission
+
+            result = run_auto_mission(profile, scenario.mission, options, on_tick=tick)
+        else:
+            result = run_mission(profile, scenario.mission, options, on_tick=tick)
     return {**result.summary, "end_reason": result.end_reason, "log": result.log_path or spec.log_path}
 
 
