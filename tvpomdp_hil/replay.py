@@ -25,12 +25,13 @@ from .errors import ConfigError, LogError
 from .geodesy import GeoOrigin
 from .mcaplog import topics
 from .mcaplog.reader import LogReader, decode_metadata_value
-from .metrics import AUTO_STEP, TRACK, RunMetrics, mission_from_metadata
+from .metrics import AUTO_STEP, FIX_REPEATED, TRACK, RunMetrics, mission_from_metadata
 from .missions import Mission
 from .profiles import VehicleProfile, profile_from_dict
 
 REPLAY_TOPICS = [
     topics.FIX, topics.FIX_REJECTED, topics.TRUTH_POSITION, topics.TRUTH_T, topics.ESTIMATE, topics.DECISION, TRACK,
+    FIX_REPEATED,
     AUTO_STEP,
 ]
 
@@ -45,6 +46,14 @@ class ReplaySeries:
     reestimated: dict[str, list[float]] = field(default_factory=dict)
     truth_xy: list[tuple[float, float]] = field(default_factory=list)
     track_xy: list[tuple[float, float]] = field(default_factory=list)
+    reached: list[int] = field(default_factory=list)
+    """Mission waypoint indices reached, in order (the goal, the last index, included when reached)."""
+    missed: list[int] = field(default_factory=list)
+    """Waypoint indices the scored position passed without reaching them."""
+    delta_max: float | None = None
+    """The estimator's known bound on ``|T_t − T_{t−1}|`` per decision step (the vehicle profile's)."""
+    step_dt_s: float | None = None
+    """The decision step (s): how many steps a gap between two decisions counts for."""
 
 
 def _meta(reader: LogReader) -> dict[str, dict[str, Any]]:
@@ -106,6 +115,9 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
             series.truth_xy.append(metrics.truth_position)
         elif rec.topic == TRACK:
             series.track_xy.append((float(d["east_m"]), float(d["north_m"])))
+    progress = metrics.scorer.progress
+    series.reached, series.missed = list(progress.reached), list(progress.missed)
+    series.delta_max, series.step_dt_s = profile.planner.delta_max, profile.decision_step_s
     summary = metrics.summary()
     summary["log"] = source
     summary["messages_read"] = reader.messages_read
@@ -150,60 +162,207 @@ def _same(a: Any, b: Any) -> bool:
     return a == b
 
 
+def mission_path(mission: Mission) -> np.ndarray:
+    """The desired track as a polyline (ENU m): the mission's start, then its waypoints in order."""
+    return np.vstack([np.asarray(mission.start, dtype=float).reshape(1, 2), np.asarray(mission.waypoints, dtype=float)])
+
+
+def along_cross_track(path: np.ndarray, points: np.ndarray, chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """Each point in the frame of a polyline: distance along it to the nearest point on it (m), and the
+    signed distance from it (m, positive to the left of the direction of travel).
+
+    Hand-written (a nearest-segment projection, as shapely's ``LineString.project`` does) to keep the
+    plots free of a geometry dependency; points are processed in chunks to bound memory.
+    """
+    path = np.asarray(path, dtype=float).reshape(-1, 2)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    a, ab = path[:-1], np.diff(path, axis=0)
+    length = np.hypot(ab[:, 0], ab[:, 1])
+    keep = length > 0.0
+    start = np.concatenate([[0.0], np.cumsum(length)])[:-1][keep]
+    a, ab, length = a[keep], ab[keep], length[keep]
+    if len(a) == 0 or len(pts) == 0:
+        return np.zeros(len(pts)), np.zeros(len(pts))
+    along, cross = np.empty(len(pts)), np.empty(len(pts))
+    for lo in range(0, len(pts), chunk):
+        p = pts[lo:lo + chunk, None, :] - a[None, :, :]
+        u = np.clip(np.einsum("pkj,kj->pk", p, ab) / length**2, 0.0, 1.0)
+        off = p - u[..., None] * ab
+        k = np.argmin(np.einsum("pkj,pkj->pk", off, off), axis=1)
+        rows = np.arange(len(k))
+        along[lo:lo + chunk] = start[k] + u[rows, k] * length[k]
+        cross[lo:lo + chunk] = (ab[k, 0] * p[rows, k, 1] - ab[k, 1] * p[rows, k, 0]) / length[k]
+    return along, cross
+
+
+def corridor_edges(mission: Mission) -> list[np.ndarray]:
+    """The two edges of ``H_safe`` (ENU m polylines) of a corridor mission; none otherwise."""
+    if mission.corridor_centerline is None:
+        return []
+    c = np.asarray(mission.corridor_centerline, dtype=float)
+    d = np.gradient(c, axis=0)
+    nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
+    return [c + sgn * mission.corridor_half_width_m * nrm for sgn in (-1, 1)]
+
+
+def _waypoint_markers(ax: Any, xy: np.ndarray, series: ReplaySeries) -> None:
+    """Fig. 3 of the paper: reached waypoints as green dots, missed ones as red crosses, the goal a star
+    (filled when reached); the rest of the plan as small grey dots. One artist per kind, ``gid`` named."""
+    last = len(xy) - 1
+    reached = [i for i in series.reached if i < last]
+    missed = [i for i in series.missed if i < last]
+    rest = sorted(set(range(last)) - set(reached) - set(missed))
+    ax.plot(xy[rest, 0], xy[rest, 1], ".", color="0.65", ms=3, gid="waypoints-pending",
+            label=f"waypoints not reached yet ({len(rest)})")
+    ax.plot(xy[reached, 0], xy[reached, 1], "o", color="tab:green", ms=4.5, mec="k", mew=0.4, zorder=4, gid="reached",
+            label=f"reached ({len(reached)})")
+    ax.plot(xy[missed, 0], xy[missed, 1], "x", color="red", ms=7, mew=1.8, zorder=4, gid="missed",
+            label=f"missed ({len(missed)})")
+    goal_hit = last in series.reached
+    ax.plot(xy[last, 0], xy[last, 1], "*", ms=14, mec="b", mfc="gold" if goal_hit else "none", zorder=4, gid="goal",
+            label="goal (reached)" if goal_hit else "goal (not reached)")
+
+
 def draw_mission(ax: Any, mission: Mission) -> None:
-    """Waypoints, the goal, and the edges of ``H_safe`` for corridor missions, on a matplotlib axis."""
-    wp = mission.waypoints
-    ax.plot(wp[:, 0], wp[:, 1], "k.-", lw=0.6, ms=3, label="waypoints")
-    ax.plot(*wp[-1], "b*", ms=12, label="goal")
-    if mission.corridor_centerline is not None:
-        c = mission.corridor_centerline
-        d = np.gradient(c, axis=0)
-        nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
-        for sgn in (-1, 1):
-            edge = c + sgn * mission.corridor_half_width_m * nrm
-            ax.plot(edge[:, 0], edge[:, 1], "c-", lw=1.2)
+    """The desired track (black), the goal, and the edges of ``H_safe`` for corridor missions, in ENU m."""
+    path = mission_path(mission)
+    ax.plot(path[:, 0], path[:, 1], "k-", lw=0.9, gid="desired", label="desired track")
+    ax.plot(*path[-1], "b*", ms=12, label="goal")
+    for n, edge in enumerate(corridor_edges(mission)):
+        ax.plot(edge[:, 0], edge[:, 1], "c-", lw=1.2, gid="corridor", label=r"$H_{safe}$ edge" if n == 0 else None)
+
+
+def draw_track_frame(ax: Any, mission: Mission, tracks: list[tuple[np.ndarray, dict[str, Any]]],
+                     series: ReplaySeries | None = None) -> None:
+    """Tracks in the desired track's own frame: along-track distance (m) against cross-track offset (m).
+
+    A 1.5 km track with ±20 m of cross-track error is a line at equal scale; unrolled along the desired
+    track, with the cross-track axis stretched (its exaggeration written on the axis), the offset a
+    navigator judges reads directly and turns stay readable (a point near a corner projects onto the
+    nearer leg, so cutting a corner shows as a vertical step at the corner's distance). The x-range is
+    the part of the mission the tracks cover; the goal's distance is written when it lies beyond.
+    """
+    path = mission_path(mission)
+    seg = np.hypot(*np.diff(path, axis=0).T)
+    total = float(seg.sum())
+    wp_along = np.concatenate([[0.0], np.cumsum(seg)])[1:]
+    ax.axhline(0.0, color="k", lw=1.0, gid="desired", label="desired track")
+    extent, spread = 0.0, 0.0
+    for edge in corridor_edges(mission):
+        ea, ec = along_cross_track(path, edge)
+        ax.plot(ea, ec, "c-", lw=1.2, gid="corridor")
+        spread = max(spread, float(np.max(np.abs(ec))))
+    for xy, style in tracks:
+        if len(xy):
+            along, cross = along_cross_track(path, xy)
+            ax.plot(along, cross, **style)
+            extent = max(extent, float(along.max()))
+            spread = max(spread, float(np.percentile(np.abs(cross), 99.5)))
+    if series is not None:
+        _waypoint_markers(ax, np.column_stack([wp_along, np.zeros(len(wp_along))]), series)
+        attempted = series.reached + series.missed
+        if attempted:
+            extent = max(extent, float(wp_along[max(attempted)]))
+    spacing = float(np.median(seg)) if len(seg) else 1.0
+    x_hi = min(total, extent + 3 * spacing) if extent > 0 else total
+    x_lo = -spacing
+    y_hi = max(5.0, 1.25 * spread)
+    ax.set_xlim(x_lo, x_hi + spacing)
+    ax.set_ylim(-y_hi, y_hi)
+    ax.grid(True, lw=0.3, alpha=0.6)
+    ax.set_xlabel("along the desired track (m)")
+    ax.set_ylabel("cross-track (m, + left)")
+    if x_hi < total:
+        ax.annotate(f"goal at {total:,.0f} m →", xy=(1.0, 0.02), xycoords="axes fraction", ha="right",
+                    fontsize=8, color="b")
+    ax.figure.canvas.draw()  # the axes box is laid out: its size in inches gives the exaggeration
+    box = ax.get_window_extent()
+    w_in, h_in = box.width / ax.figure.dpi, box.height / ax.figure.dpi
+    exaggeration = ((x_hi + spacing - x_lo) / w_in) / ((2 * y_hi) / h_in)
+    ax.set_title(f"track frame (cross-track ×{exaggeration:.0f} vertical exaggeration)", fontsize=10)
+
+
+def draw_estimate(ax: Any, series: ReplaySeries) -> None:
+    """``T̂_t`` against ``T_t`` per decision, with the ``Δmax`` band: at each decision after the first,
+    the previous ``T̂`` ± ``Δmax`` × (decision steps elapsed), clipped to [0, 1] — as far as ``T_t`` itself
+    can move in that time. Estimates outside it (circled) moved further than the truth could: the
+    estimator revised its guess (a warm-up, or MPSE's joint mode refitting its window's path)."""
+    t = np.asarray(series.t, dtype=float)
+    if not t.size:
+        return
+    t_hat = np.asarray(series.T_hat, dtype=float)
+    truth = np.array([np.nan if v is None else v for v in series.T_true], dtype=float)
+    if series.delta_max is not None and t.size > 1:
+        dt = series.step_dt_s or float(np.median(np.diff(t)))
+        steps = np.maximum(1.0, np.round(np.diff(t) / dt))
+        half = series.delta_max * steps
+        lo, hi = np.clip(t_hat[:-1] - half, 0.0, 1.0), np.clip(t_hat[:-1] + half, 0.0, 1.0)
+        ax.vlines(t[1:], lo, hi, color="0.55", lw=5, alpha=0.45, gid="delta-band",
+                  label=rf"$\hat T_{{t-1}} \pm \Delta_{{max}}$ ($\Delta_{{max}}$ = {series.delta_max:g} per step)")
+        outside = (t_hat[1:] < lo - 1e-9) | (t_hat[1:] > hi + 1e-9)
+        if outside.any():
+            ax.plot(t[1:][outside], t_hat[1:][outside], "o", mfc="none", mec="tab:red", ms=8, gid="outside-band",
+                    label=f"moved more than the band ({int(outside.sum())})")
+    ax.plot(t, truth, "k-", lw=2, gid="truth", label="true $T_t$")
+    ax.plot(t, t_hat, ".-", color="tab:red", ms=4, gid="estimate", label=r"$\hat T_t$ (run)")
+    for name, vals in series.reestimated.items():
+        ax.plot(t, vals, "--", lw=1, label=rf"$\hat T_t$ ({name}, offline)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("mission time (s)")
+    ax.set_ylabel("transition probability")
+    ax.grid(True, lw=0.3, alpha=0.6)
+
+
+def replay_figure(series: ReplaySeries, mission: Mission | None, title: str = "") -> Any:
+    """The postmortem figure of one run (a matplotlib Figure; the caller saves or inspects it).
+
+    Top: the tracks in the desired track's frame with waypoints reached (green) and missed (red x), the
+    paper's Fig. 3 marks. Bottom left: the plan view at equal scale (east/north), for the mission's shape.
+    Bottom right: ``T̂_t`` against ``T_t`` with the ``Δmax`` band (the paper's Fig. 5 kind). Axes carry
+    ``gid`` ``track-frame``, ``plan`` and ``estimate``.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(14, 9.5), dpi=110, layout="constrained")
+    grid = fig.add_gridspec(2, 2, height_ratios=[1.0, 1.15], width_ratios=[1.0, 1.2])
+    ax_frame = fig.add_subplot(grid[0, :], gid="track-frame")
+    ax_plan = fig.add_subplot(grid[1, 0], gid="plan")
+    ax_t = fig.add_subplot(grid[1, 1], gid="estimate")
+    truth = np.array(series.truth_xy, dtype=float).reshape(-1, 2)
+    track = np.array(series.track_xy, dtype=float).reshape(-1, 2)
+    true_style = {"color": "tab:blue", "lw": 1.5, "zorder": 3, "gid": "true-track", "label": "true track"}
+    est_style = {"color": "tab:orange", "lw": 0.6, "alpha": 0.6, "zorder": 2, "gid": "estimated-track",
+                 "label": "estimated track (filter)"}
+    if mission is not None:
+        draw_mission(ax_plan, mission)
+        path = mission_path(mission)
+        _waypoint_markers(ax_plan, path[1:], series)
+        draw_track_frame(ax_frame, mission, [(track, est_style), (truth, true_style)], series)
+    for xy, style in ((track, est_style), (truth, true_style)):
+        if len(xy):
+            ax_plan.plot(xy[:, 0], xy[:, 1], **style)
+    ax_plan.set_xlabel("east (m)")
+    ax_plan.set_ylabel("north (m)")
+    ax_plan.set_aspect("equal", adjustable="datalim")
+    ax_plan.grid(True, lw=0.3, alpha=0.6)
+    ax_plan.set_title("plan view (equal scale)", fontsize=10)
+    draw_estimate(ax_t, series)
+    ax_t.set_title("estimate against truth", fontsize=10)
+    handles, labels = ax_frame.get_legend_handles_labels()
+    if handles:
+        ax_frame.legend(handles, labels, loc="upper left", fontsize=8, ncol=4, framealpha=0.85)
+    ax_t.legend(loc="best", fontsize=8, framealpha=0.85)
+    if title:
+        fig.suptitle(title)
+    return fig
 
 
 def plot_replay(series: ReplaySeries, mission: Mission | None, out: str | Path, title: str = "") -> Path:
-    """Trajectory (true and estimated, waypoints) and ``T̂_t`` against ``T_t`` (the paper's Fig. 5 kind)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_xy, ax_t) = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1.3, 1]})
-    if mission is not None:
-        draw_mission(ax_xy, mission)
-    if series.truth_xy:
-        tx = np.array(series.truth_xy)
-        ax_xy.plot(tx[:, 0], tx[:, 1], "r-", lw=1.2, label="true track")
-    if series.track_xy:
-        kx = np.array(series.track_xy)
-        ax_xy.plot(kx[:, 0], kx[:, 1], "-", color="tab:purple", lw=0.8, alpha=0.7, label="estimated track")
-    ax_xy.set_xlabel("east (m)")
-    ax_xy.set_ylabel("north (m)")
-    ax_xy.set_aspect("equal", adjustable="datalim")
-    ax_xy.legend(loc="best", fontsize=8)
-    ax_xy.set_title("trajectory")
-    if series.t:
-        t = np.array(series.t)
-        truth = np.array([np.nan if v is None else v for v in series.T_true], dtype=float)
-        ax_t.plot(t, truth, "k-", lw=2, label="true $T_t$")
-        ax_t.plot(t, series.T_hat, "-", color="tab:red", label=r"$\hat T_t$ (run)")
-        for name, vals in series.reestimated.items():
-            ax_t.plot(t, vals, "--", lw=1, label=rf"$\hat T_t$ ({name}, offline)")
-    ax_t.set_ylim(-0.05, 1.05)
-    ax_t.set_xlabel("mission time (s)")
-    ax_t.set_ylabel("transition probability")
-    ax_t.legend(loc="best", fontsize=8)
-    ax_t.set_title("estimate against truth")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
+    """Write :func:`replay_figure` as a PNG at ``out`` (folders created); returns the path."""
+    fig = replay_figure(series, mission, title)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    fig.savefig(out)
     return out
 
 
