@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -67,3 +68,51 @@ def test_run_without_a_terminal_needs_yes(tmp_path: Path) -> None:
                              stdin=subprocess.DEVNULL)
     assert out.returncode == 2
     assert "pass --yes" in out.stderr and "Safety summary" in out.stderr
+
+
+HEAVY = ("scipy", "filterpy", "matplotlib", "pymavlink", "mcap", "foxglove", "tqdm", "tvpomdp_hil.controller")
+
+
+def modules_after_help(*args: str) -> set[str]:
+    """The modules ``tvpomdp-hil ARGS --help`` has imported when it is done (a fresh interpreter)."""
+    code = ("import json, sys\nfrom tvpomdp_hil.cli import main\ntry:\n    main(sys.argv[1:])\n"
+            "except SystemExit:\n    pass\nprint(json.dumps(sorted(sys.modules)), file=sys.stderr)")
+    out = subprocess.run([sys.executable, "-c", code, *args, "--help"], capture_output=True, text=True, timeout=60)
+    assert "usage:" in out.stdout, out
+    return set(json.loads(out.stderr.strip().splitlines()[-1]))
+
+
+@pytest.mark.parametrize("verb", ["", *(v for v in VERBS if v != "sitl")])
+def test_help_imports_no_heavy_module(verb: str) -> None:
+    """--help answers at once: no verb imports scipy, filterpy, pymavlink, matplotlib, ... to describe itself."""
+    mods = modules_after_help(*([verb] if verb else []))
+    assert not [m for m in HEAVY if m in mods]
+    if verb:  # the verb's own arguments were built, the other verbs' were not
+        assert f"tvpomdp_hil.commands.{verb}" in mods
+
+
+def test_sitl_help_imports_no_controller_numerics() -> None:
+    """The sitl verb's flags come from the SITL's own CLI (which needs pymavlink), never the controller's numerics."""
+    mods = modules_after_help("sitl")
+    assert not [m for m in ("scipy", "filterpy", "matplotlib", "tvpomdp_hil.controller") if m in mods]
+
+
+def test_help_names_are_the_registries() -> None:
+    """The planner and estimator names --help lists (restated so it stays light) are the registries' own."""
+    from tvpomdp_hil.commands import _common
+    from tvpomdp_hil.commands import experiment as experiment_verb
+    from tvpomdp_hil.controller import ESTIMATOR_FOR_PLANNER
+    from tvpomdp_hil.estimation import ESTIMATORS
+    from tvpomdp_hil.experiment import spec
+
+    assert list(_common.PLANNER_NAMES) == list(ESTIMATOR_FOR_PLANNER)
+    assert list(_common.ESTIMATOR_NAMES) == list(ESTIMATORS)
+    assert experiment_verb.PLANNERS == spec.PLANNERS
+    assert experiment_verb.REFERENCE_ROWS == spec.REFERENCE_ROWS
+
+
+@pytest.mark.parametrize(("flag", "value"), [("--planner", "magic-planner"), ("--estimator", "magic-estimator")])
+def test_unknown_planner_or_estimator_is_one_line_naming_it(flag: str, value: str) -> None:
+    out = call("demo", flag, value)
+    assert out.returncode == 2 and value in out.stderr and flag in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr

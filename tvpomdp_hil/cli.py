@@ -3,6 +3,10 @@
 Each verb lives in its own module under :mod:`tvpomdp_hil.commands` and exposes ``NAME``,
 ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``. Verbs are discovered, so adding
 one is adding a file. Errors the user can cause print one line and exit 2, never a traceback.
+
+The CLI answers ``--help`` at once: a verb module imports only light modules at its top and its
+heavy dependencies (scipy, filterpy, pymavlink, matplotlib, the SDKs) inside ``run``, and
+:func:`main` builds the arguments of the one verb on the command line only.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ def _command_modules() -> list[ModuleType]:
     return mods
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser, or with ``only`` one whose other verbs have their name and help but no arguments."""
     parser = argparse.ArgumentParser(
         prog="tvpomdp-hil",
         description="MAVLink HIL controller for USVs and rovers with time-varying dynamics (TV-POMDP + MPSE).",
@@ -36,13 +41,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     for mod in _command_modules():
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
-        mod.add_arguments(p)
+        if only is None or mod.NAME == only:
+            mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
 
 
+def _verb_of(argv: Sequence[str]) -> str:
+    """The verb on a command line: the first word that is not an option (the top level takes no values)."""
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only=_verb_of(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()

@@ -1,31 +1,48 @@
-"""Shared CLI pieces: choosing the vehicle/scenario/mission and the brain settings, printing summaries."""
+"""Shared CLI pieces: choosing the vehicle/scenario/mission and the brain settings, printing summaries.
+
+Imported by every verb's ``--help``, so it imports no heavy module at its top (see :mod:`tvpomdp_hil.cli`).
+"""
 
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..controller import ESTIMATOR_FOR_PLANNER, BrainSettings
 from ..errors import ConfigError
-from ..missionfiles import load_mission_file
-from ..missions import Mission
-from ..profiles import VehicleProfile, load_profile
-from ..scenarios import Scenario, load_scenario
 
-PLANNERS = tuple(ESTIMATOR_FOR_PLANNER)
+if TYPE_CHECKING:
+    from ..controller import BrainSettings
+    from ..missions import Mission
+    from ..profiles import VehicleProfile
+    from ..scenarios import Scenario
+
+#: the planners and estimators as --help names them; restated so that --help imports neither
+#: registry (tests/test_cli.py checks they equal tvpomdp_hil.planning.PLANNERS and
+#: tvpomdp_hil.estimation.ESTIMATORS); a name is checked against the registry itself in run
+PLANNER_NAMES = ("mpse", "dt-pomdp", "ta-pbvi", "ta-despot", "oracle", "nominal")
+ESTIMATOR_NAMES = ("mpse", "rb-path", "classical", "window", "discounted", "bocpd", "adwin", "oracle", "nominal")
 DEFAULT_SCENARIO = {"usv": "usv-s2", "rover": "rover-s2"}
 
 
 def add_brain_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("planning and estimation")
-    g.add_argument("--planner", default="mpse", choices=PLANNERS, help="planner (default mpse)")
-    g.add_argument("--estimator", default=None,
-                   help="estimator of T_t (default: the planner's own: mpse, classical or window)")
+    g.add_argument("--planner", default="mpse", metavar="NAME",
+                   help=f"planner: {', '.join(PLANNER_NAMES)} (default mpse)")
+    g.add_argument("--estimator", default=None, metavar="NAME",
+                   help=f"estimator of T_t: {', '.join(ESTIMATOR_NAMES)} (default: the planner's own)")
     g.add_argument("--prior-t", type=float, default=0.5, metavar="T", help="prior transition probability (0.5)")
     g.add_argument("--seed", type=int, default=0, help="seed of the planner's random stream and of the SITL")
 
 
 def brain_settings(args: argparse.Namespace) -> BrainSettings:
+    """The brain's settings from the flags; ConfigError naming a flag whose value is unknown or out of range."""
+    from ..controller import ESTIMATOR_FOR_PLANNER, BrainSettings
+    from ..estimation import ESTIMATORS
+
+    if args.planner not in ESTIMATOR_FOR_PLANNER:
+        raise ConfigError(f"--planner {args.planner!r}: unknown (known: {', '.join(ESTIMATOR_FOR_PLANNER)})")
+    if args.estimator is not None and args.estimator not in ESTIMATORS:
+        raise ConfigError(f"--estimator {args.estimator!r}: unknown (known: {', '.join(ESTIMATORS)})")
     if not 0.0 <= args.prior_t <= 1.0:
         raise ConfigError(f"--prior-t must be in [0, 1], got {args.prior_t}")
     return BrainSettings(planner=args.planner, estimator=args.estimator, prior_T=args.prior_t, seed=args.seed)
@@ -33,6 +50,9 @@ def brain_settings(args: argparse.Namespace) -> BrainSettings:
 
 def resolve_vehicle_and_scenario(vehicle: str | None, scenario: str | None) -> tuple[VehicleProfile, Scenario]:
     """The profile and scenario a run uses: either may imply the other (a scenario names its vehicle)."""
+    from ..profiles import load_profile
+    from ..scenarios import load_scenario
+
     if scenario is None:
         if vehicle is None:
             vehicle = "usv"
@@ -47,6 +67,8 @@ def mission_for(args: argparse.Namespace, scenario: Scenario, origin: Any = None
     if getattr(args, "mission", None):
         if origin is None:
             raise ConfigError("--mission needs the vehicle's home, known only after connecting")
+        from ..missionfiles import load_mission_file
+
         return load_mission_file(args.mission, origin)
     return scenario.mission
 

@@ -6,13 +6,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from tqdm import tqdm
-
-from ..controller import MissionController
 from ..errors import TvpomdpError
-from ..session import RunOptions, parse_signing_key, run_mission
 from ._common import add_brain_arguments, brain_settings, format_summary, resolve_vehicle_and_scenario
+
+if TYPE_CHECKING:
+    from ..controller import MissionController
 
 NAME = "demo"
 HELP = "start the bundled SITL (USV, time-varying scenario 2) and fly the MPSE mission against it"
@@ -33,7 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from sitl.testing import SitlProcess  # the SITL's own launcher: it runs in a separate process
+
+    from ..session import RunOptions, parse_signing_key, run_mission
 
     profile, scenario = resolve_vehicle_and_scenario(args.vehicle, args.scenario)
     settings = brain_settings(args)

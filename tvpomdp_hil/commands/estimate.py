@@ -17,18 +17,19 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..config import load_toml
 from ..errors import ConfigError, TvpomdpError
-from ..evidence import EvidenceConfig
 from ..missions import Mission, corridor_mission, track_mission
 from ..profiles import VehicleProfile, load_profile
-from ..rollout import Rollout, default_steps, rollout, step_information
 from ..scenarios import load_scenario, scenario_from_dict, scenario_names
 from ..schedules import Schedule, schedule_from_dict
+
+if TYPE_CHECKING:  # the evidence model and the rollout import filterpy/scipy: only inside bench (fast --help)
+    from ..rollout import Rollout
 
 NAME = "estimate"
 HELP = "offline estimation bench: MAE of every estimator on the same simulated GPS evidence"
@@ -188,6 +189,9 @@ def bench(
     anchor: bool = True,
 ) -> dict[str, Any]:
     """Run the bench and return the JSON-ready result (see module doc)."""
+    from ..evidence import EvidenceConfig
+    from ..rollout import default_steps, rollout, step_information
+
     make_estimator, _ = _estimator_factory()
     n_steps = steps or default_steps(setup.schedule, setup.step_s)
     evidence_config = EvidenceConfig.from_profile(

@@ -13,8 +13,10 @@ import json
 import os
 from pathlib import Path
 
-from ..experiment import ExperimentConfig, run_experiment
-from ..experiment.spec import PLANNERS, REFERENCE_ROWS, load_planner_options
+#: tvpomdp_hil.experiment.spec's PLANNERS and REFERENCE_ROWS, restated so that --help does not import
+#: the controller (tests/test_cli.py checks they are equal)
+PLANNERS = ("mpse", "dt-pomdp", "ta-despot", "ta-pbvi")
+REFERENCE_ROWS = ("oracle", "nominal", "autopilot-auto")
 
 NAME = "experiment"
 HELP = "run the paper's comparison (scenario x planner x seed SITL missions) and tabulate it"
@@ -52,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..experiment import ExperimentConfig, run_experiment
+    from ..experiment.spec import load_planner_options
+
     table = args.table if args.table is not None else (None if args.scenario else "all")
     planners = [s.strip() for s in args.planners.split(",") if s.strip()] if args.planners else None
     cfg = ExperimentConfig(

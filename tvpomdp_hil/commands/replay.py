@@ -6,8 +6,7 @@ import argparse
 import json
 
 from ..errors import ConfigError
-from ..estimation.registry import ESTIMATORS
-from ..replay import mission_of_log, plot_replay, replay_log
+from ._common import ESTIMATOR_NAMES, format_summary
 
 NAME = "replay"
 HELP = "recompute a run's metrics from its MCAP log (also a truncated one), re-estimate offline, plot"
@@ -18,10 +17,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", default=None, metavar="OUT.png", help="trajectory and T_hat against T_t")
     p.add_argument("--estimator", action="append", default=[], metavar="NAME",
-                   help=f"re-run an estimator on the logged evidence ({', '.join(ESTIMATORS)}); repeatable")
+                   help=f"re-run an estimator on the logged evidence ({', '.join(ESTIMATOR_NAMES)}); repeatable")
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..estimation.registry import ESTIMATORS
+    from ..replay import mission_of_log, plot_replay, replay_log
+
     for name in args.estimator:
         if name not in ESTIMATORS:
             raise ConfigError(f"--estimator {name!r}: unknown (known: {', '.join(ESTIMATORS)})")
@@ -33,8 +35,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
         return 0
-    from ._common import format_summary
-
     print(f"{args.log}{'  (TRUNCATED: ' + summary.get('truncation', '') + ')' if summary['truncated'] else ''}")
     print(format_summary(summary))
     for name, r in summary.get("reestimated", {}).items():

@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import TvpomdpError
-from ..session import RunOptions, parse_signing_key, run_mission
 from ._common import add_brain_arguments, brain_settings, format_summary, resolve_vehicle_and_scenario
 
 NAME = "run"
@@ -54,6 +53,8 @@ def confirm(summary: dict[str, Any], assume_yes: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..session import RunOptions, parse_signing_key, run_mission
+
     profile, scenario = resolve_vehicle_and_scenario(args.vehicle, args.scenario)
     settings = brain_settings(args)
     mission = scenario.mission
