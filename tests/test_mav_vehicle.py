@@ -379,3 +379,62 @@ def test_timesync_step_returns_vehicle_time(rover):
     t1 = v.step()
     t2 = v.step()
     assert 0 < t1 <= t2 and v.sim_time_ns == t2
+
+
+def _offline_vehicle():
+    """A commanding Vehicle on an offline link and fake clock, and a function that feeds it frames."""
+    from tvpomdp_hil.mav.dialect import mavlink, new_parser
+
+    now = {"t": 0.0}
+    link = offline_link()
+    v = Vehicle(link, clock=lambda: now["t"], link_timeout_s=3.0)
+    packer = new_parser(1, 1)
+
+    def feed(*msgs, dt: float = 0.0):
+        now["t"] += dt
+        for m in msgs:
+            link.feed(bytes(m.pack(packer)), queue=True)
+        v.poll()
+
+    guided = codec.vehicle_heartbeat(custom_mode=15, base_mode=137)  # GUIDED, armed
+    manual = codec.vehicle_heartbeat(custom_mode=0, base_mode=1)  # MANUAL, disarmed
+    feed(guided, mavlink.MAVLink_system_time_message(0, 100_000))
+    v._commanding = True  # as after start_guided on a real vehicle
+    v._armed_while_commanding = True
+    v.commanded_mode = "GUIDED"
+    assert v.send_setpoint(Setpoint(0.0, 1.0))
+    v.drain_events()
+    return v, feed, guided, manual, mavlink, now
+
+
+def test_reboot_after_a_heartbeat_gap_is_a_reboot_not_a_takeover():
+    v, feed, _, manual, mavlink, _ = _offline_vehicle()
+    feed(dt=3.5)  # no heartbeat: link lost
+    assert not v.link_ok and not v.can_command
+    feed(manual, dt=0.5)  # back, disarmed in MANUAL: not judged before the boot clock is seen
+    assert v.link_ok and not v.can_command and not v.pilot_took_over
+    assert not [e for e in v.drain_events() if e.kind in (EventKind.PILOT_TOOK_OVER, EventKind.DISARMED)]
+    feed(mavlink.MAVLink_system_time_message(0, 1_200), dt=0.1)  # boot clock back to 1.2 s
+    kinds = [e.kind for e in v.drain_events()]
+    assert kinds[0] is EventKind.VEHICLE_REBOOTED and EventKind.PILOT_TOOK_OVER not in kinds
+    assert EventKind.COMMANDING_STOPPED in kinds and EventKind.DISARMED in kinds
+    assert not v.commanding and v.reboots == 1
+
+
+def test_takeover_during_a_link_loss_is_judged_at_the_check_deadline():
+    v, feed, _, manual, mavlink, now = _offline_vehicle()
+    feed(dt=3.5)
+    feed(manual, dt=0.5)
+    assert not v.pilot_took_over
+    feed(dt=2.1)  # REBOOT_CHECK_S without a boot-clock reading: judged on the heartbeat alone
+    kinds = [e.kind for e in v.drain_events()]
+    assert EventKind.PILOT_TOOK_OVER in kinds and EventKind.VEHICLE_REBOOTED not in kinds
+    assert v.pilot_took_over and not v.commanding
+
+
+def test_link_back_in_the_same_mode_resumes_at_once_and_a_small_clock_step_is_no_reboot():
+    v, feed, guided, _, mavlink, _ = _offline_vehicle()
+    feed(dt=3.5)
+    feed(guided, mavlink.MAVLink_system_time_message(0, 99_500), dt=0.5)  # 0.5 s back: reordering, not a reboot
+    assert v.can_command and v.reboots == 0
+    assert EventKind.COMMANDING_RESUMED in [e.kind for e in v.drain_events()]

@@ -10,17 +10,23 @@ Two layers:
   on vehicle time, logs every record to MCAP and stops cleanly (no more setpoints, HOLD, log closed).
 
 Time. The mission clock starts when the vehicle reports armed: ``t = 0`` there, in seconds of the
-vehicle's own boot clock (GPS_RAW_INT ``time_usec``; in lockstep the simulation clock). Decisions
-fall every ``profile.decision_step_s`` of that clock, at the first fix at or past each boundary.
+vehicle's own boot clock (in lockstep the simulation clock). A fix is timed by GPS_RAW_INT
+``time_usec``, or when that is 0 (PX4) by the vehicle's boot clock or its arrival on it
+(:mod:`tvpomdp_hil.mav.fixclock`). Decisions fall every ``profile.decision_step_s`` of that clock,
+at the first fix at or past each boundary.
 
-Bad fixes (fix_type < 3, non-finite or out-of-range coordinates, a zero timestamp, time going
-backwards, a jump no vehicle of this top speed could make) are rejected, logged on ``/fix/rejected``
-with the reason and counted; they never reach the estimator or the belief.
+Repeats (the same reading sent again: ArduPilot streams its 5 Hz GPS twice at 10 Hz) are dropped,
+logged on ``/fix/repeated`` and counted. Bad fixes (fix_type < 3, non-finite or out-of-range
+coordinates, no usable timestamp, time going backwards, a jump no vehicle of this top speed could
+make) are rejected, logged on ``/fix/rejected`` with the reason and counted; neither reaches the
+estimator or the belief.
 
-What the controller does when things go wrong: a pilot mode change under it, or a disarm, ends the
-mission (it stops commanding and says so); a link loss suspends commanding and it keeps listening,
-resuming only if the vehicle is still in the commanded mode and armed (the vehicle facade's rules);
-Ctrl-C ends the mission the same way as a normal stop.
+What the controller does when things go wrong: a pilot mode change under it, a disarm, or a reboot
+of the autopilot ends the mission (it stops commanding and says so; it never re-arms or switches
+the mode back); a link loss suspends commanding and it keeps listening, resuming only if the vehicle
+is still in the commanded mode and armed (the vehicle facade's rules); no usable fix for
+``GPS_LOSS_S`` makes it command speed 0 until fixes return (``gps_lost`` / ``gps_restored``
+events); Ctrl-C ends the mission the same way as a normal stop.
 """
 
 from __future__ import annotations
@@ -42,11 +48,12 @@ from .geodesy import GeoOrigin
 from .interrupts import critical
 from .mav import codec
 from .mav.dialect import mavlink
+from .mav.fixclock import FixClock, FixVerdict
 from .mav.vehicle import EventKind, Setpoint, Vehicle
 from .mcaplog import topics
 from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
 from .mcaplog.writer import LogWriter
-from .metrics import TRACK, RunMetrics, mission_to_metadata
+from .metrics import FIX_REPEATED, TRACK, RunMetrics, mission_to_metadata
 from .missions import Mission
 from .model import TransitionModel
 from .planning import ESTIMATOR_FOR, make_planner, reference_bearing
@@ -59,6 +66,16 @@ the true position is then inside with ~95 % confidence. Judged on the bare estim
 ends where the estimate first touches the radius, and the vehicle truly stops outside it about
 half of the time (in the 200-run sweep of ``bench/paper_tables.md`` before this rule: 42 of 80
 USV and 88 of 120 rover missions ended with the true position outside the goal radius)."""
+
+GPS_LOSS_S = 3.0
+"""With no usable fix for this long (s of vehicle time) while commanding, the controller commands
+speed 0 on the last heading until a fix is accepted again: the vehicle must not run on blind at the
+last speed (ArduPilot's guided timeout does not fire, setpoints keep coming)."""
+
+END_REASON_PRIORITY = (EventKind.VEHICLE_REBOOTED, EventKind.PILOT_TOOK_OVER, EventKind.DISARMED,
+                       EventKind.COMMANDING_STOPPED)
+"""When several events end the mission in one pass, the end reason is the first kind here (a reboot
+also shows as a disarm and a mode change)."""
 
 TRUTH_DEVIATION = "/truth/deviation"
 """The SITL's per-period course deviation (TRUE_DEV, deg), for evaluation."""
@@ -331,7 +348,10 @@ class MissionController:
         self.sink_errors = 0
         self.origin: GeoOrigin | None = None
         self.t0_boot_s: float | None = None
-        self._last_fix_boot_s: float | None = None
+        self.fix_clock = FixClock()
+        self._last_good_fix_ns: int | None = None
+        self._gps_lost = False
+        self._mission_setpoint: Setpoint | None = None
         self._vehicle_ns = 0
         self.end_reason = ""
         self.metrics = RunMetrics(brain.mission, brain.profile.reward)
@@ -516,8 +536,10 @@ class MissionController:
             t = self.mission_time(self._now_ns() / 1e9)
             if self.on_tick is not None:
                 self.on_tick(t, self)
+            self._watch_gps()
             if self.brain.done:  # on the controller's own estimate, with GOAL_CONFIDENCE_Z σ to spare
-                return f"goal reached (estimated position confidently within {self.brain.profile.reward.radius_m:g} m)"
+                return ("controller judged the goal reached on its estimate (confidently within "
+                        f"{self.brain.profile.reward.radius_m:g} m)")
             if t >= self.duration_s:
                 return f"time limit ({self.duration_s:g} s) reached"
 
@@ -525,13 +547,16 @@ class MissionController:
         reason = ""
         for rec in items:
             reason = self._handle(rec.item, arrival_ns) or reason
+        enders: dict[EventKind, str] = {}
         for ev in self.vehicle.drain_events():
-            level = 3 if ev.kind in (EventKind.LINK_LOST, EventKind.PILOT_TOOK_OVER, EventKind.COMMAND_REFUSED) else 2
+            level = 3 if ev.kind in (EventKind.LINK_LOST, EventKind.PILOT_TOOK_OVER, EventKind.COMMAND_REFUSED,
+                                     EventKind.VEHICLE_REBOOTED) else 2
             self.event(str(ev.kind), ev.message, level=level, **ev.data)
-            if self.t0_boot_s is not None and ev.kind in (EventKind.PILOT_TOOK_OVER, EventKind.DISARMED):
-                reason = ev.message
-            if ev.kind is EventKind.COMMANDING_STOPPED and self.t0_boot_s is not None:
-                reason = reason or ev.message
+            if self.t0_boot_s is not None and ev.kind in END_REASON_PRIORITY:
+                enders.setdefault(ev.kind, ev.message)
+        for kind in END_REASON_PRIORITY:
+            if kind in enders:
+                return enders[kind]
         return reason
 
     def _handle(self, item: Any, arrival_ns: int) -> str:
@@ -558,18 +583,18 @@ class MissionController:
     def _on_fix(self, fix: codec.Fix, arrival_ns: int) -> None:
         if self.t0_boot_s is None or self.origin is None:
             return  # before the mission: the vehicle facade tracks fixes itself
-        t_ns = int(fix.time_usec) * 1000
-        boot_s = t_ns / 1e9
-        reason = ""
+        timed = self.fix_clock.judge(fix)
+        boot_s = timed.t_s
+        t = self.mission_time(boot_s) if math.isfinite(boot_s) else self.mission_time(self._now_ns() / 1e9)
+        if timed.verdict is FixVerdict.REPEAT:
+            t_ns = self._now_ns()
+            self.emit(FIX_REPEATED, {"t_s": t, "time_usec": fix.time_usec}, t_ns)
+            return
+        reason = timed.reason
         if fix.fix_type < 3:
             reason = f"no 3D fix (fix_type {fix.fix_type})"
         elif not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)) or abs(fix.lat_deg) > 90 or abs(fix.lon_deg) > 180:
             reason = f"invalid coordinates ({fix.lat_deg}, {fix.lon_deg})"
-        elif fix.time_usec <= 0:
-            reason = "no timestamp (time_usec 0)"
-        elif self._last_fix_boot_s is not None and boot_s <= self._last_fix_boot_s:
-            reason = f"time went backwards ({boot_s:.3f} s after {self._last_fix_boot_s:.3f} s)"
-        t = self.mission_time(boot_s)
         if reason:
             self._log_rejected(fix, t, reason)
             return
@@ -578,14 +603,37 @@ class MissionController:
         if not out.accepted:
             self._log_rejected(fix, t, out.reason)
             return
-        self._last_fix_boot_s = boot_s
+        self.fix_clock.accept(fix, timed)
+        t_ns = int(timed.t_ns)  # type: ignore[arg-type]  # a NEW fix always has a time
         self._vehicle_ns = max(self._vehicle_ns, t_ns)
+        self._last_good_fix_ns = t_ns
+        if self._gps_lost:
+            self._gps_lost = False
+            self.event("gps_restored", f"fixes back at mission time {t:.1f} s ({timed.source}); "
+                       "mission setpoints resume", source=str(timed.source))
+            if self._mission_setpoint is not None:
+                self.vehicle.send_setpoint(self._mission_setpoint)
         sigma = fix.h_acc_m if fix.h_acc_m else self.brain.profile.gps.sigma_m
         self.emit(topics.FIX, location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=sigma), t_ns)
         if self.brain.position is not None:
             self.emit(TRACK, {"t_s": t, "east_m": self.brain.position[0], "north_m": self.brain.position[1]}, t_ns)
         if out.decision_due and t >= 0.0:
             self._decide(t, t_ns, arrival_ns)
+
+    def _watch_gps(self) -> None:
+        """No usable fix for ``GPS_LOSS_S`` while commanding: command speed 0 until fixes return."""
+        if self._gps_lost or self.t0_boot_s is None or not self.vehicle.commanding:
+            return
+        now_ns = self._now_ns()
+        since_ns = self._last_good_fix_ns if self._last_good_fix_ns is not None else round(self.t0_boot_s * 1e9)
+        if now_ns - since_ns < GPS_LOSS_S * 1e9:
+            return
+        self._gps_lost = True
+        last = self.vehicle.last_setpoint
+        heading = last.heading_rad if last is not None else 0.0
+        self.vehicle.send_setpoint(Setpoint(heading, 0.0))
+        self.event("gps_lost", f"no usable fix for {(now_ns - since_ns) / 1e9:.1f} s: commanding speed 0 "
+                   "until fixes return", level=3, silence_s=(now_ns - since_ns) / 1e9)
 
     def _log_rejected(self, fix: codec.Fix, t: float, reason: str) -> None:
         t_ns = self._now_ns()
@@ -598,6 +646,7 @@ class MissionController:
     def _decide(self, t: float, t_ns: int, arrival_ns: int) -> None:
         rec = self.brain.decide(t)
         sp = Setpoint(rec.heading_rad, rec.speed_mps)
+        self._mission_setpoint = sp
         sent = self.vehicle.send_setpoint(sp)
         latency_ms = (self.wall_ns() - arrival_ns) / 1e6
         self.publish(topics.ESTIMATE, {"t_s": t, "T_hat": rec.T_hat, "estimator": self.brain.settings.estimator_name,

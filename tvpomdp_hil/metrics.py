@@ -15,8 +15,12 @@ Figures (the paper's, plus what an operator needs):
   says by how much;
 - ``cost``: the paper's "cost incurred" (per decision step −1 in ``H_safe``, −10 outside, +5 at the
   goal), scored on the same position;
-- decision latency percentiles (ms, fix arrival to setpoint send), fixes accepted and rejected,
-  mission duration.
+- ``goal_radius_m``: the goal radius the mission is scored against (m);
+- decision latency percentiles (ms, fix arrival to setpoint send), fixes accepted, repeated (the
+  same reading sent again, e.g. ArduPilot's 5 Hz GPS streamed at 10 Hz) and rejected, mission
+  duration;
+- ``fix_rate_hz``: the rate of accepted fixes, from their vehicle times (``(n − 1)`` over the time
+  from the first to the last), i.e. the receiver's real update rate when the link loses nothing.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ from .progress import MissionScorer
 
 TRACK = "/track"
 """The controller's filtered position (ENU m) after each accepted fix, ``tvpomdp.Track``."""
+FIX_REPEATED = "/fix/repeated"
+"""A GPS_RAW_INT that repeated the last accepted reading (``t_s``, ``time_usec``): dropped, counted."""
 AUTO_STEP = "/auto/step"
 """A decision-step boundary of a run flown in the autopilot's AUTO mode (no decision of ours):
 scored like a decision step (cost, step count) without an estimate (:mod:`tvpomdp_hil.automission`)."""
@@ -54,6 +60,9 @@ class RunMetrics:
     latencies_ms: list[float] = field(default_factory=list)
     fixes: int = 0
     fixes_rejected: int = 0
+    fixes_repeated: int = 0
+    first_fix_s: float | None = None
+    last_fix_s: float | None = None
     decisions: int = 0
     truth_T: float | None = None
     truth_position: tuple[float, float] | None = None
@@ -75,6 +84,9 @@ class RunMetrics:
         """A fix arrived (accepted into the estimator, or rejected)."""
         if accepted:
             self.fixes += 1
+            if self.first_fix_s is None:
+                self.first_fix_s = t_s
+            self.last_fix_s = t_s
         else:
             self.fixes_rejected += 1
 
@@ -111,6 +123,8 @@ class RunMetrics:
             self.on_track(data["t_s"], data["east_m"], data["north_m"])
         elif topic == topics.FIX_REJECTED:
             self.on_fix(data.get("t_s", 0.0), False)
+        elif topic == FIX_REPEATED:
+            self.fixes_repeated += 1
         elif topic == topics.TRUTH_T:
             self.on_truth_T(data["t_s"], float(data["T"]))
         elif topic == topics.TRUTH_POSITION and self.origin is not None:
@@ -139,6 +153,12 @@ class RunMetrics:
         goal = self.mission.waypoints[-1]
         return float(math.hypot(pos[0] - goal[0], pos[1] - goal[1]))
 
+    def _fix_rate_hz(self) -> float | None:
+        if self.fixes < 2 or self.first_fix_s is None or self.last_fix_s is None:
+            return None
+        span = self.last_fix_s - self.first_fix_s
+        return (self.fixes - 1) / span if span > 0 else None
+
     def summary(self) -> dict[str, Any]:
         sc = self.scorer
         lat = np.asarray(self.latencies_ms, dtype=float)
@@ -148,6 +168,7 @@ class RunMetrics:
             "waypoints_total": sc.waypoints_total,
             "goal_reached": sc.progress.goal_reached,
             "goal_distance_m": self._goal_distance_m(),
+            "goal_radius_m": float(self.reward.radius_m),
             "cost": sc.progress.cost,
             "reward": sc.progress.reward,
             "unsafe_steps": sc.progress.unsafe_steps,
@@ -157,6 +178,8 @@ class RunMetrics:
             "decision_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
             "fixes": self.fixes,
             "fixes_rejected": self.fixes_rejected,
+            "fixes_repeated": self.fixes_repeated,
+            "fix_rate_hz": self._fix_rate_hz(),
             "duration_s": (self.end_s - self.start_s) if self.start_s is not None and self.end_s is not None else 0.0,
             "truncated": self.truncated,
         }

@@ -74,11 +74,24 @@ def mission_for(args: argparse.Namespace, scenario: Scenario, origin: Any = None
 
 
 def _goal_row(summary: dict[str, Any]) -> str:
-    reached, dist = summary.get("goal_reached"), summary.get("goal_distance_m")
+    """Where the scored position (truth in simulation) ended against the goal radius: one statement
+    that cannot read as "goal reached" beside the end reason's judgement on the estimate."""
+    reached, dist, radius = summary.get("goal_reached"), summary.get("goal_distance_m"), summary.get("goal_radius_m")
     if reached is None:
         return "n/a"
-    text = "yes" if reached else "no"
-    return text if dist is None else f"{text} ({dist:.1f} m from it at the end)"
+    where = "true position" if summary.get("scored_on") == "truth" else "estimated position"
+    if dist is None:
+        return f"{where} never scored"
+    inside = "inside" if reached else "outside"
+    within = f" the {radius:g} m radius" if radius is not None else " the goal radius"
+    return f"{where} {dist:.1f} m from the goal at the end, {inside}{within}"
+
+
+def _fixes_row(summary: dict[str, Any]) -> str:
+    rate = summary.get("fix_rate_hz")
+    text = (f"{summary.get('fixes')} accepted at {'n/a' if rate is None else format(rate, '.1f')} Hz, "
+            f"{summary.get('fixes_repeated', 0)} repeated, {summary.get('fixes_rejected')} rejected")
+    return text
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -90,12 +103,12 @@ def format_summary(summary: dict[str, Any]) -> str:
     rows = [
         ("MAE |T_hat - T|", f(summary.get("mae"), ".3f")),
         ("waypoints reached", f"{summary.get('waypoints_reached')} / {summary.get('waypoints_total')}"),
-        ("goal reached", _goal_row(summary)),
+        ("goal", _goal_row(summary)),
         ("cost incurred", f(summary.get("cost"), ".0f")),
         ("decisions", f(summary.get("decisions"))),
         ("decision latency p50 (ms)", f(summary.get("decision_latency_ms_p50"), ".2f")),
         ("decision latency p99 (ms)", f(summary.get("decision_latency_ms_p99"), ".2f")),
-        ("fixes accepted / rejected", f"{summary.get('fixes')} / {summary.get('fixes_rejected')}"),
+        ("fixes", _fixes_row(summary)),
         ("mission time (s)", f(summary.get("duration_s"), ".1f")),
         ("scored on", f(summary.get("scored_on"))),
     ]

@@ -181,7 +181,10 @@ class Fix:
 
     ``eph`` is the HDOP (dimensionless, None if unknown); ``h_acc_m``/``v_acc_m`` are the receiver's
     1-σ accuracies when it reports them. ``time_boot_ms`` is the vehicle's boot time of the newest
-    message that carried one (SYSTEM_TIME, GLOBAL_POSITION_INT, ...), when known.
+    message that carried one (SYSTEM_TIME, GLOBAL_POSITION_INT, ...), when known;
+    ``arrival_boot_ms`` is the fix's arrival on the vehicle's boot clock (that boot time plus the
+    time since it arrived, or the lockstep simulation time), when known. They time a fix whose
+    ``time_usec`` is 0 (:mod:`tvpomdp_hil.mav.fixclock`).
     """
 
     time_usec: int
@@ -196,6 +199,7 @@ class Fix:
     h_acc_m: float | None = None
     v_acc_m: float | None = None
     time_boot_ms: int | None = None
+    arrival_boot_ms: int | None = None
 
     @property
     def has_3d_fix(self) -> bool:
@@ -400,7 +404,7 @@ def decode_heartbeat(msg: Any) -> VehicleState:
     )
 
 
-def decode_fix(msg: Any, time_boot_ms: int | None = None) -> Fix:
+def decode_fix(msg: Any, time_boot_ms: int | None = None, arrival_boot_ms: int | None = None) -> Fix:
     def opt_mm(value: int) -> float | None:
         return value / 1000.0 if value else None
 
@@ -417,6 +421,7 @@ def decode_fix(msg: Any, time_boot_ms: int | None = None) -> Fix:
         h_acc_m=opt_mm(getattr(msg, "h_acc", 0)),
         v_acc_m=opt_mm(getattr(msg, "v_acc", 0)),
         time_boot_ms=time_boot_ms,
+        arrival_boot_ms=arrival_boot_ms,
     )
 
 
@@ -501,11 +506,11 @@ _DECODERS = {
 DECODED_TYPES = frozenset(_DECODERS) | {"GPS_RAW_INT"}
 
 
-def decode(msg: Any, *, time_boot_ms: int | None = None) -> Telemetry | None:
-    """Decode any supported message; None for types we do not translate."""
+def decode(msg: Any, *, time_boot_ms: int | None = None, arrival_boot_ms: int | None = None) -> Telemetry | None:
+    """Decode any supported message; None for types we do not translate (boot times: :class:`Fix`)."""
     kind = msg.get_type()
     if kind == "GPS_RAW_INT":
-        return decode_fix(msg, time_boot_ms)
+        return decode_fix(msg, time_boot_ms, arrival_boot_ms)
     decoder = _DECODERS.get(kind)
     return decoder(msg) if decoder else None
 

@@ -12,8 +12,12 @@ Single-threaded and deterministic: nothing happens unless the loop calls :meth:`
   next one.
 
 Commanding stops by itself (and an event says why) when the vehicle leaves the commanded mode
-(``pilot_took_over``) or is disarmed under us; on link loss it is suspended and resumes only if the
-vehicle is still in the commanded mode and armed. Telemetry, events and refusals are returned or
+(``pilot_took_over``), is disarmed under us, or reboots (``vehicle_rebooted``: its boot clock,
+``time_boot_ms``, went back by more than ``REBOOT_BACKSTEP_MS``); on link loss it is suspended and
+resumes only if the vehicle is still in the commanded mode and armed. A heartbeat after a link
+loss that shows another mode or arm state is judged only once the boot clock has been seen again
+(or ``REBOOT_CHECK_S`` later), so a vehicle that comes back from a reboot disarmed in MANUAL is
+reported as rebooted, not as a pilot takeover. Telemetry, events and refusals are returned or
 raised as typed values; policy is the loop's.
 
 All times are seconds of the injected monotonic ``clock``. Against a simulator running K times
@@ -48,6 +52,14 @@ MAV_RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
 GUIDED_MODE = {Autopilot.ARDUPILOT: "GUIDED", Autopilot.PX4: "OFFBOARD"}
 HOLD_MODE = {Autopilot.ARDUPILOT: "HOLD", Autopilot.PX4: "AUTO.LOITER"}
+
+
+REBOOT_BACKSTEP_MS = 1000
+"""A boot clock that goes back by more than this (ms) means the autopilot rebooted; smaller steps
+back are messages of different rates arriving slightly out of order."""
+REBOOT_CHECK_S = 2.0
+"""How long after a link loss the returning heartbeat waits for a boot-clock reading before it is
+judged anyway (ArduPilot's default stream set carries one at 1 Hz)."""
 
 
 class VehicleError(TvpomdpError):
@@ -90,6 +102,7 @@ class EventKind(StrEnum):
     COMMANDING_SUSPENDED = "commanding_suspended"
     COMMANDING_RESUMED = "commanding_resumed"
     COMMAND_REFUSED = "command_refused"
+    VEHICLE_REBOOTED = "vehicle_rebooted"
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,6 +195,9 @@ class Vehicle:
         self.last_position: codec.GlobalPosition | None = None
         self.home: HomePosition | None = None
         self.boot_time_ms: int | None = None
+        self.boot_time_received_s: float | None = None
+        """Clock time at which :attr:`boot_time_ms` arrived."""
+        self.reboots = 0
         self.last_heartbeat_s: float | None = None
         self.link_ok = False
         self.pilot_took_over = False
@@ -200,6 +216,8 @@ class Vehicle:
         self._acks: deque[tuple[float, CommandAck]] = deque(maxlen=64)
         self._timesync_token = 0
         self._timesync_replies: dict[int, int] = {}
+        self._returned_from: VehicleState | None = None  # state before a link loss, while its return is judged
+        self._return_deadline_s = 0.0
 
     # =============================================================== properties
     @property
@@ -231,7 +249,7 @@ class Vehicle:
     @property
     def can_command(self) -> bool:
         """True if a setpoint sent now would go out (commanding, link up, not taken over)."""
-        return self._commanding and self.link_ok and not self.pilot_took_over
+        return self._commanding and self.link_ok and not self.pilot_took_over and not self._suspended
 
     # =============================================================== pumping
     def pump(self, timeout_s: float = 0.0) -> list[Received]:
@@ -318,6 +336,8 @@ class Vehicle:
             if self._commanding:
                 self._suspended = True
                 self._event(EventKind.COMMANDING_SUSPENDED, "link lost: setpoints stopped, still listening")
+        if self._returned_from is not None and now >= self._return_deadline_s:
+            self._judge_return()
         if (
             self.can_command
             and self.last_setpoint is not None
@@ -349,8 +369,9 @@ class Vehicle:
             return
         boot_ms = getattr(msg, "time_boot_ms", None)
         if isinstance(boot_ms, int):
-            self.boot_time_ms = boot_ms
-        item = codec.decode(msg, time_boot_ms=self.boot_time_ms)
+            self._on_boot_time(boot_ms, now)
+        arrival_ms = self._arrival_boot_ms(now) if kind == "GPS_RAW_INT" else None
+        item = codec.decode(msg, time_boot_ms=self.boot_time_ms, arrival_boot_ms=arrival_ms)
         if item is None:
             return
         if isinstance(item, Fix):
@@ -365,6 +386,47 @@ class Vehicle:
             if item.target_system in (0, self.link.source_system):
                 self._acks.append((now, item))
         self._inbox.append(Received(now, item))
+
+    def _arrival_boot_ms(self, now: float) -> int | None:
+        """``now`` on the vehicle's boot clock (ms): the lockstep simulation time, or the newest boot
+        time plus the time since it arrived (on a sped-up simulator that lag is in wall seconds)."""
+        if self.lockstep and self.sim_time_ns is not None:
+            return self.sim_time_ns // 1_000_000
+        if self.boot_time_ms is None or self.boot_time_received_s is None:
+            return None
+        return self.boot_time_ms + max(0, round((now - self.boot_time_received_s) * 1000.0))
+
+    def _on_boot_time(self, boot_ms: int, now: float) -> None:
+        """A boot-clock reading: a big step back is a reboot; it also settles a pending link return."""
+        previous = self.boot_time_ms
+        self.boot_time_ms = boot_ms
+        self.boot_time_received_s = now
+        if previous is not None and boot_ms < previous - REBOOT_BACKSTEP_MS:
+            self.reboots += 1
+            self._event(EventKind.VEHICLE_REBOOTED,
+                        f"autopilot rebooted: its boot clock went back from {previous / 1e3:.3f} s to "
+                        f"{boot_ms / 1e3:.3f} s", previous_boot_s=previous / 1e3, boot_s=boot_ms / 1e3)
+            self._stop("autopilot rebooted: commanding stopped (it is not re-armed or put back in "
+                       f"{self.commanded_mode or self.guided_mode_name} by the controller)")
+        if self._returned_from is not None:
+            self._judge_return()
+
+    def _judge_return(self) -> None:
+        """Report what changed over a link loss and judge control (after the boot clock was checked)."""
+        old, new = self._returned_from, self.state
+        self._returned_from = None
+        if old is None or new is None:
+            return
+        self._report_changes(old, new)
+        if self._commanding:
+            self._check_control(new)
+
+    def _report_changes(self, old: VehicleState, new: VehicleState) -> None:
+        if old.mode != new.mode:
+            self._event(EventKind.MODE_CHANGED, f"{old.mode} -> {new.mode}", old=old.mode, new=new.mode)
+        if old.armed != new.armed:
+            self._event(EventKind.ARMED if new.armed else EventKind.DISARMED,
+                        "armed" if new.armed else "disarmed")
 
     def _on_vehicle_heartbeat(self, msg: Any, now: float) -> None:
         new = codec.decode_heartbeat(msg)
@@ -384,11 +446,13 @@ class Vehicle:
             if old is not None:
                 self._event(EventKind.LINK_RESTORED, f"vehicle heartbeat back in {new.mode}",
                             mode=new.mode, armed=new.armed)
-        if old is not None and old.mode != new.mode:
-            self._event(EventKind.MODE_CHANGED, f"{old.mode} -> {new.mode}", old=old.mode, new=new.mode)
-        if old is not None and old.armed != new.armed:
-            self._event(EventKind.ARMED if new.armed else EventKind.DISARMED,
-                        "armed" if new.armed else "disarmed")
+                if self._returned_from is None and (old.mode != new.mode or old.armed != new.armed):
+                    self._returned_from = old  # a reboot, or a takeover while we could not see it
+                    self._return_deadline_s = now + REBOOT_CHECK_S
+        if self._returned_from is not None:
+            return  # judged with the next boot-clock reading (or at the deadline)
+        if old is not None:
+            self._report_changes(old, new)
         if self._commanding:
             self._check_control(new)
 
