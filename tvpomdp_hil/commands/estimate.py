@@ -144,7 +144,8 @@ def _estimator_factory() -> tuple[Any, list[str]]:
         raise TvpomdpError(
             f"the estimators are not available: tvpomdp_hil.estimation has no make_estimator/ESTIMATORS ({e})"
         ) from None
-    return make_estimator, list(ESTIMATORS)
+    # the oracle reads the simulator's truth, not evidence: it has no place in an evidence bench
+    return make_estimator, [n for n, cls in ESTIMATORS.items() if not getattr(cls, "needs_truth", False)]
 
 
 def ci95(values: np.ndarray) -> float:
