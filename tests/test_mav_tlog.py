@@ -13,10 +13,9 @@ from tvpomdp_hil.mav.link import offline_link
 from tvpomdp_hil.mav.tlog import TlogStats, iter_tlog
 from tvpomdp_hil.mav.vehicle import EventKind, Vehicle
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference" / "ardupilot-rover"
-ROVER = REF / "ardurover-sitl-rover.tlog"
-BOAT = REF / "ardurover-sitl-motorboat.tlog"
-pytestmark = pytest.mark.skipif(not ROVER.exists(), reason=f"reference recordings not found at {REF}")
+DATA = Path(__file__).resolve().parent / "data"  # copies of the real ArduRover SITL recordings
+ROVER = DATA / "ardurover-sitl-rover.tlog"
+BOAT = DATA / "ardurover-sitl-motorboat.tlog"
 
 
 def frames(path):
