@@ -28,7 +28,8 @@ def test_json_output_has_every_estimator() -> None:
     res = json.loads(p.stdout)
     from tvpomdp_hil.estimation import ESTIMATORS
 
-    assert set(res["estimators"]) == set(ESTIMATORS)
+    assert set(res["estimators"]) == {n for n, c in ESTIMATORS.items() if not getattr(c, "needs_truth", False)}
+    assert "oracle" not in res["estimators"]  # it reads the simulator's truth, not the bench's evidence
     for e in res["estimators"].values():
         assert 0.0 <= e["mae_mean"] <= 1.0
         assert e["mae_ci95"] >= 0.0 and math.isfinite(e["mae_ci95"])
