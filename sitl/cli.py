@@ -34,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="set a parameter at boot (repeatable)")
     g.add_argument("--gps-sigma", type=float, default=None, metavar="M", help="GPS horizontal noise sigma (SIM_GPS1_HSIGMA)")
     g.add_argument("--gps-hz", type=float, default=None, metavar="HZ", help="GPS fix rate (SIM_GPS1_HZ)")
+    g.add_argument("--gps-repeat", action="store_true",
+                   help="stream GPS_RAW_INT at its requested rate, repeating the latest reading, as ArduPilot does "
+                        "(with --gps-hz 5 and a 10 Hz request each fix goes out twice with the same time_usec)")
+    g.add_argument("--gps-time-zero", action="store_true", help="GPS_RAW_INT with time_usec 0, as PX4's SIH sends it")
     g.add_argument("--no-disturbance", action="store_true", help="every period nominal (SIM_DIST_ENABLE=0)")
     g.add_argument("--true-t", type=float, default=None, metavar="T", help="constant T instead of the schedule (SIM_DIST_T_OVR)")
     t = p.add_argument_group("time and links")
@@ -176,6 +180,7 @@ def build_server(args: argparse.Namespace) -> SitlServer:
         duration_s=args.duration, max_wall_s=args.max_wall_s,
         epoch_us=None if args.epoch is None else int(args.epoch * 1e6),
         signing_key=None if args.signing_key is None else load_key(args.signing_key),
+        gps_repeat=args.gps_repeat, gps_time_zero=args.gps_time_zero,
     )
     return SitlServer(cfg, opts)
 

@@ -46,6 +46,10 @@ class ServerOptions:
     max_wall_s: float | None = None
     epoch_us: int | None = None
     signing_key: bytes | None = None
+    gps_repeat: bool = False
+    """Stream GPS_RAW_INT at its interval, repeating the latest reading (ArduPilot's behaviour)."""
+    gps_time_zero: bool = False
+    """GPS_RAW_INT with ``time_usec = 0`` (PX4 SIH's behaviour)."""
     out: TextIO = field(default=sys.stdout)
 
 
@@ -67,7 +71,7 @@ class SitlServer(MessageHandlers):
         self.sim = VehicleSim(cfg)
         self.p = self.sim.params
         epoch = opts.epoch_us if opts.epoch_us is not None else int(time.time() * 1e6)
-        self.tele = Telemetry(self.sim, epoch)
+        self.tele = Telemetry(self.sim, epoch, gps_time_zero=opts.gps_time_zero)
         self.sel = selectors.DefaultSelector()
         self.faults = LinkFaults(cfg.seed, LinkFaultConfig.from_params(self.p, cfg.extra_faults.outages))
         self.p.subscribe(self._on_param)
@@ -200,7 +204,7 @@ class SitlServer(MessageHandlers):
         fix_iv = int(round(1e6 / max(1.0, self.p["SIM_GPS1_HZ"])))
         for ch in self.channels:
             st = ch.streams
-            if sim.fix is not None and st.gps_due(now, sim.fix_seq, fix_iv) and sim.fix.send:
+            if sim.fix is not None and st.gps_due(now, sim.fix_seq, fix_iv, self.opts.gps_repeat) and sim.fix.send:
                 self.send(ch, self._built(cache, msg_id("GPS_RAW_INT")))
             for mid in st.due(now):
                 msgs = cache.get(mid)

@@ -4,7 +4,9 @@ Each link (channel) has its own :class:`StreamTable`, as in ArduPilot. SET_MESSA
 message (0 = default, -1 = off, faster than 50 Hz DENIED); REQUEST_DATA_STREAM sets a whole group.
 Due times are aligned to multiples of the interval in simulated time, so a run's message order is
 deterministic. GPS_RAW_INT is special: it is sent when a new fix exists and its interval has
-elapsed, so at an interval equal to the fix period every fix goes out exactly once.
+elapsed, so at an interval equal to the fix period every fix goes out exactly once; with
+``repeat=True`` it goes out at its interval whatever the fix, as ArduPilot streams it, so a 5 Hz GPS
+asked for at 10 Hz sends each reading twice (same ``time_usec``; measured on the real Rover SITL).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ STREAM_ALL = 0
 ON_REQUEST: tuple[str, ...] = ("AUTOPILOT_VERSION", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "HEARTBEAT", "TIMESYNC")
 
 MIN_INTERVAL_US = 20_000  # Rover's 50 Hz loop: anything faster is DENIED
+HALF_TICK_US = MIN_INTERVAL_US // 2  # a message falls on the loop tick nearest its due time
 
 
 def msg_id(name: str) -> int:
@@ -128,9 +131,16 @@ class StreamTable:
         self._min_due = nxt
         return out
 
-    def gps_due(self, now_us: int, fix_seq: int, fix_period_us: int) -> bool:
-        """True if a new fix should go out now as GPS_RAW_INT on this link."""
+    def gps_due(self, now_us: int, fix_seq: int, fix_period_us: int, repeat: bool = False) -> bool:
+        """True if the fix should go out now as GPS_RAW_INT on this link (a new one, or with
+        ``repeat`` the latest one again once the interval has elapsed)."""
         iv = self.interval.get(GPS_RAW_INT_ID, 0)
+        if repeat:
+            if iv <= 0 or fix_seq == 0 or now_us - self.last_gps_sent_us < iv - HALF_TICK_US:
+                return False
+            self.last_gps_fix_seq = fix_seq
+            self.last_gps_sent_us = now_us
+            return True
         if iv <= 0 or fix_seq == self.last_gps_fix_seq:
             return False
         if now_us - self.last_gps_sent_us < iv - fix_period_us // 2:

@@ -46,11 +46,13 @@ def wire_yaw(yaw_rad: float) -> float:
 
 
 class Telemetry:
-    """Message builders bound to one simulation; ``epoch_us`` is the UNIX time of boot."""
+    """Message builders bound to one simulation; ``epoch_us`` is the UNIX time of boot;
+    ``gps_time_zero`` sends GPS_RAW_INT with ``time_usec = 0``, as PX4's SIH does."""
 
-    def __init__(self, sim: VehicleSim, epoch_us: int) -> None:
+    def __init__(self, sim: VehicleSim, epoch_us: int, *, gps_time_zero: bool = False) -> None:
         self.sim = sim
         self.epoch_us = epoch_us
+        self.gps_time_zero = gps_time_zero
 
     # ------------------------------------------------------------------ identity and state
     def heartbeat(self) -> mavlink.MAVLink_message:
@@ -174,7 +176,7 @@ class Telemetry:
         if f is None:
             return mavlink.MAVLink_gps_raw_int_message(0, 0, 0, 0, 0, 65535, 65535, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return mavlink.MAVLink_gps_raw_int_message(
-            f.time_us, f.fix_type, f.lat_e7, f.lon_e7, f.alt_mm, f.eph, f.epv, f.vel_cms, f.cog_cdeg % 65536, f.satellites,
+            0 if self.gps_time_zero else f.time_us, f.fix_type, f.lat_e7, f.lon_e7, f.alt_mm, f.eph, f.epv, f.vel_cms, f.cog_cdeg % 65536, f.satellites,
             f.alt_mm, f.h_acc_mm, f.v_acc_mm, f.vel_acc_mm, 0, 0,
         )
 
