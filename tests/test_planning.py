@@ -208,7 +208,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
     quad = {0: deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)}
     quad[1] = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, n_deep)
     L = 0.22 * 10.0
-    wps, vals, r = lay.wps_uv, lay.wp_values, p.reward.radius_m
+    wps, vals, r = lay.wps_uv, lay.wp_values, pl.aim_radius_m
 
     def centre(i, j):  # padded index -> frame coordinates
         return np.array([g.u0 + (i - M + 0.5) * g.cell_m, g.v0 + (j - M + 0.5) * g.cell_m])
@@ -230,7 +230,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
         interior = M <= i < M + na and M <= j < M + nc
         if lay.done[flat]:
             return 0.0
-        if depth == H or not interior:
+        if depth == H or not interior or lay.absorbing[flat]:
             return float(lay.terminal[flat])
         key = (i, j, depth)
         if key not in memo:

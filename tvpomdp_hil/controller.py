@@ -179,7 +179,9 @@ class MissionBrain:
         track = self.evidence.estimate(t_s)
         pos = (track.east_m, track.north_m) if track is not None else (east_m, north_m)
         self.position = pos
-        self.scorer.observe(*pos, goal_margin_m=self._goal_margin_m(track))
+        # every waypoint, not only the goal, counts once the estimate is confidently inside: the
+        # controller moving on from a waypoint its truth missed by a fraction of a metre loses it
+        self.scorer.observe(*pos, margin_m=self._target_margin_m(track))
         self._recent.append((t_s, east_m, north_m))
         while self._recent and self._recent[0][0] < t_s - self.settings.belief_fix_window_s:
             self._recent.popleft()
@@ -197,7 +199,15 @@ class MissionBrain:
         wps = self.mission.waypoints
         if track is None or self.scorer.progress.next_index < len(wps) - 1:
             return 0.0
-        de, dn = track.east_m - float(wps[-1][0]), track.north_m - float(wps[-1][1])
+        return self._target_margin_m(track)
+
+    def _target_margin_m(self, track: Any) -> float:
+        """``GOAL_CONFIDENCE_Z`` σ of the track's distance to the next waypoint (m), at most half the
+        radius; 0 without a track (the raw fix then stands for the position)."""
+        if track is None:
+            return 0.0
+        w = self.scorer.target()
+        de, dn = track.east_m - float(w[0]), track.north_m - float(w[1])
         r = math.hypot(de, dn)
         if r < 1e-9:
             return 0.0

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import Table
+from .errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,54 @@ class Mission:
         return self.distance_to_corridor(pts) <= self.corridor_half_width_m
 
 
+MAX_WAYPOINTS = 10000  # the cap of a built-in track; the planner walks the waypoints still ahead per layout
+
+
+def check_flyable(
+    mission: Mission, radius_m: float, max_leg_m: float, max_waypoints: int = MAX_WAYPOINTS
+) -> None:
+    """Refuse a mission no vehicle could be scored on, naming the waypoint (1-based, as in a ground
+    station) and why: raises :class:`~tvpomdp_hil.errors.ConfigError`.
+
+    - a coordinate that is not finite;
+    - more than ``max_waypoints`` waypoints;
+    - a waypoint within ``radius_m`` of the one before it (or of the start, for the first): it would
+      count as reached together with it, so it adds nothing but a chance to be scored out of order;
+    - a leg longer than ``max_leg_m``, beyond which the planner's discounted value of the next
+      waypoint is too small to steer by.
+    """
+    wps = np.asarray(mission.waypoints, dtype=float)
+    start = np.asarray(mission.start, dtype=float)
+    if wps.ndim != 2 or wps.shape[1] != 2 or wps.shape[0] == 0:
+        raise ConfigError(f"waypoints must be a non-empty (N, 2) array, got shape {wps.shape}", source="mission")
+    if not np.all(np.isfinite(start)):
+        raise ConfigError(f"start is not finite: {start.tolist()}", source="mission")
+    if wps.shape[0] > max_waypoints:
+        raise ConfigError(f"{wps.shape[0]} waypoints, more than the {max_waypoints} supported", source="mission")
+    prev = start
+    for i, w in enumerate(wps):
+        name = f"waypoint {i + 1}"
+        if not np.all(np.isfinite(w)):
+            raise ConfigError(f"coordinates are not finite: {w.tolist()}", source="mission", key=name)
+        leg = float(np.hypot(*(w - prev)))
+        before = "the start" if i == 0 else f"waypoint {i}"
+        if leg <= radius_m:
+            raise ConfigError(
+                f"{leg:.2f} m from {before}, within the {radius_m:g} m reach radius: it would count as reached "
+                "with it; remove it or move it further away",
+                source="mission",
+                key=name,
+            )
+        if leg > max_leg_m:
+            raise ConfigError(
+                f"{leg:.0f} m from {before}, longer than the {max_leg_m:.0f} m leg the planner can steer "
+                "by; add waypoints in between",
+                source="mission",
+                key=name,
+            )
+        prev = w
+
+
 def track_mission(count: int, spacing_m: float, amplitude_m: float, wavelength_m: float) -> Mission:
     """``count`` waypoints ``spacing_m`` apart in east along ``north = A sin(2π east / λ)``, then a goal."""
     east = spacing_m * np.arange(1, count + 2)
@@ -92,3 +141,28 @@ def mission_from_table(tbl: Table) -> Mission:
         tbl.number("bend_m", 0.0),
         tbl.number("waypoint_spacing_m", 10.0, lo=0.5),
     )
+
+
+def random_track(
+    rng: np.random.Generator,
+    legs: int,
+    leg_m: tuple[float, float],
+    max_turn_rad: float = np.pi,
+) -> Mission:
+    """A track of ``legs`` straight legs from the origin, drawn from ``rng``: the first leg in any
+    direction, each next one turned by a uniform angle in ``±max_turn_rad`` (π: out-and-back possible),
+    lengths uniform in ``leg_m`` (m). For test suites and benches of mission geometry."""
+    if legs < 1:
+        raise ValueError(f"legs must be at least 1, got {legs}")
+    lo, hi = float(leg_m[0]), float(leg_m[1])
+    if not 0.0 < lo <= hi:
+        raise ValueError(f"leg_m must be 0 < low <= high, got {leg_m}")
+    bearing = rng.uniform(-np.pi, np.pi)
+    pos = np.zeros(2)
+    wps = []
+    for k in range(legs):
+        if k:
+            bearing += rng.uniform(-max_turn_rad, max_turn_rad)
+        pos = pos + rng.uniform(lo, hi) * np.array([np.cos(bearing), np.sin(bearing)])
+        wps.append(pos)
+    return Mission("track", np.array(wps), np.zeros(2))

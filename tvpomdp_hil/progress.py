@@ -86,11 +86,13 @@ class MissionScorer:
         a = self.mission.start if i == 0 else self._wps[i - 1]
         return np.asarray(a, dtype=float), self._wps[i]
 
-    def observe(self, east_m: float, north_m: float, goal_margin_m: float = 0.0) -> list[int]:
+    def observe(
+        self, east_m: float, north_m: float, goal_margin_m: float = 0.0, margin_m: float = 0.0
+    ) -> list[int]:
         """Score one position; returns the indices newly reached (may be several, or the goal).
 
-        ``goal_margin_m`` shrinks the goal's radius for this position (a controller judging an
-        uncertain estimate); scoring ground truth leaves it at 0.
+        ``goal_margin_m`` shrinks the goal's radius for this position, ``margin_m`` every waypoint's
+        (a controller judging an uncertain estimate); scoring ground truth leaves both at 0.
         """
         pr = self.progress
         newly: list[int] = []
@@ -99,7 +101,7 @@ class MissionScorer:
         while not pr.goal_reached and pr.next_index <= last:
             i = pr.next_index
             wx, wy = self._wp_xy[i]
-            radius = self.reward.radius_m - (goal_margin_m if i == last else 0.0)
+            radius = self.reward.radius_m - max(margin_m, goal_margin_m if i == last else 0.0)
             if math.hypot(e - wx, n - wy) <= radius:
                 pr.reached.append(i)
                 newly.append(i)

@@ -61,24 +61,28 @@ class Planner(Protocol):
 
 
 def reference_bearing(
-    mission: Mission, progress: MissionProgress, position_enu: np.ndarray | None = None
+    mission: Mission, progress: MissionProgress, position_enu: np.ndarray | None = None, radius_m: float = 0.0
 ) -> float:
     """Bearing (rad, ENU) the actions' course offsets are relative to: the leg to the next waypoint.
 
-    With a position that is already past the target's station along that leg (only possible for
-    the goal, which cannot be skipped), the bearing from the position to the target instead, so
-    the action set (offsets within ±90°) can still reach it.
+    With a position that is already past the target's station along that leg — the goal, which
+    cannot be skipped, or another waypoint by at most ``radius_m`` (the scorer's band before it
+    counts as missed) —
+    the bearing from the position to the target instead, so the action set (offsets within ±90°)
+    can still reach it and the planner's crossing rule still sees it ahead.
     """
     i = min(progress.next_index, len(mission.waypoints) - 1)
     leg = mission.leg_bearing(i)
-    if position_enu is None or i < len(mission.waypoints) - 1:
+    if position_enu is None:
         return leg
     a = np.asarray(mission.start if i == 0 else mission.waypoints[i - 1], float)
     b = np.asarray(mission.waypoints[i], float)
     p = np.asarray(position_enu, float)
     ab = b - a
     length = float(np.hypot(*ab))
-    if length > 0.0 and float(np.dot(p - a, ab)) / length > length:
+    along = float(np.dot(p - a, ab)) / length if length > 0.0 else 0.0
+    is_goal = i == len(mission.waypoints) - 1
+    if length > 0.0 and along > length and (is_goal or along <= length + radius_m):
         d = b - p
         return float(np.arctan2(d[1], d[0]))
     return leg

@@ -197,7 +197,7 @@ class _GridPlanning:
             raise ValueError(f"T_hat must be in [0, 1], got {T_hat}")
 
     def _finished(self, belief: GridBelief, progress: MissionProgress) -> Decision | None:
-        beta = reference_bearing(self.mission, progress, belief.mean_enu)
+        beta = reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
             a = self.profile.actions[self._inner.stop_action]
             return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
@@ -205,7 +205,7 @@ class _GridPlanning:
 
     def _context(self, belief: GridBelief, progress: MissionProgress, T_seq: np.ndarray) -> _Context:
         m = self._inner
-        beta = reference_bearing(self.mission, progress, belief.mean_enu)
+        beta = reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
         lay = m.layout_for(belief, progress, beta)
         b = belief.resampled(lay.grid).ravel()
         cells, weights = m.support(b)
@@ -214,8 +214,8 @@ class _GridPlanning:
         padded = Grid(
             g.frame, g.u0 - mg * g.cell_m, g.v0 - mg * g.cell_m, g.cell_m, self.na + 2 * mg, self.pw
         )
-        live = self.is_interior & ~lay.done
-        rest = np.where(lay.done, 0.0, lay.terminal)
+        live = self.is_interior & ~lay.absorbing
+        rest = lay.terminal  # 0 past the goal
         return _Context(lay, beta, T_seq, cells, weights, padded, live, rest)
 
     def _layered_values(self, ctx: _Context, policy: np.ndarray | None = None) -> tuple[list, list]:
@@ -283,7 +283,7 @@ class _GridPlanning:
             2 * A,
             ctx.lay.wps_uv,
             ctx.lay.wp_values,
-            self.profile.reward.radius_m,
+            m.aim_radius_m,
         )[:, rinv.ravel(), cols]
         return r_all[:A], r_all[A:]
 

@@ -124,6 +124,11 @@ class PathGeometry:
         """Path length from the start to waypoint ``index``."""
         return float(self._cum[index + 1])
 
+    @property
+    def stations_m(self) -> np.ndarray:
+        """Path length from the start to every waypoint, ``(N,)``."""
+        return self._cum[1:].copy()
+
     def metrics(
         self,
         points_enu: np.ndarray,
@@ -131,13 +136,18 @@ class PathGeometry:
         centre: np.ndarray,
         radius: float,
         corridor: bool = True,
+        through_index: int | None = None,
     ) -> PathMetrics:
         """Metrics for points within ``radius`` of ``centre``, using the path from the leg to ``next_index`` on.
 
-        ``corridor=False`` skips the corridor distance (``outside_m`` is then zero)."""
+        ``through_index`` ends that path at the leg into that waypoint (``None``: at the goal), so a
+        later part of a mission that comes back near the window (a square, an out-and-back) is not
+        mistaken for progress. ``corridor=False`` skips the corridor distance (``outside_m`` is then
+        zero)."""
         p = np.asarray(points_enu, float).reshape(-1, 2)
         first = min(max(next_index, 0), self._a.shape[0] - 1)
-        a, b = self._a[first:], self._b[first:]
+        end = self._a.shape[0] if through_index is None else min(max(through_index, first) + 1, self._a.shape[0])
+        a, b = self._a[first:end], self._b[first:end]
         sel = _near(a, b, centre, radius)
         if sel.size == 0:
             sel = np.arange(min(a.shape[0], 4))

@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..belief import GridBelief
-from ..missions import Mission
+from ..missions import Mission, check_flyable
 from ..model import (
     Grid,
     LegFrame,
@@ -27,7 +27,9 @@ from ..progress import MissionProgress
 from .base import Decision, reference_bearing
 from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
 
-__all__ = ["LocalLayout", "MPSEPlanner", "T_schedule"]
+__all__ = ["MIN_VALUE_RATIO", "LocalLayout", "MPSEPlanner", "T_schedule"]
+
+MIN_VALUE_RATIO = 1e-6  # a waypoint's discounted value at the start of its leg, at least (see max_leg_m)
 
 
 def _wrap(a: float) -> float:
@@ -172,10 +174,38 @@ class LocalLayout:
     terminal: np.ndarray  # (P,) heuristic value on the padded grid
     step_reward: np.ndarray  # (P,) reward of ending a step in each padded cell
     done: np.ndarray  # (P,) bool: past the goal, absorbing with value 0
+    absorbing: np.ndarray  # (P,) bool: not backed up, valued by ``terminal`` (``done``, and rows past a turn)
     deep_rn: np.ndarray  # (A', S) waypoint reward, nominal outcome
     deep_rd: np.ndarray  # (A', S) waypoint reward, expected over the deviation
     wps_uv: np.ndarray
     wp_values: np.ndarray
+
+
+@dataclass(frozen=True)
+class _NearWaypoints:
+    """The waypoints of one layout: ``uv``/``values`` of the ones paid by crossing (see
+    :meth:`MPSEPlanner._near_waypoints`), ``idx_all`` their indices followed by the first one that is
+    not (if any), ``through_index`` the last of ``idx_all``; ``turn``: the run ends because the next
+    station does not increase (a turn of 90° or more), not because it is out of reach."""
+
+    uv: np.ndarray
+    values: np.ndarray
+    idx_all: np.ndarray
+    through_index: int
+    turn: bool  # the run ends at a turn of 90° or more (not at the window's reach)
+
+
+def _value_from(values: np.ndarray, stations_m: np.ndarray, gamma: float, step_len_m: float) -> np.ndarray:
+    """``C_j = Σ_{k≥j} value_k γ^((s_k − s_j)/L)``: what the waypoints from ``j`` on are worth, discounted,
+    to a vehicle at waypoint ``j`` following the path at full speed (one step per ``L`` metres)."""
+    out = np.zeros(values.size)
+    acc = 0.0
+    for j in range(values.size - 1, -1, -1):
+        if j < values.size - 1:
+            acc *= gamma ** ((stations_m[j + 1] - stations_m[j]) / step_len_m)
+        acc += float(values[j])
+        out[j] = acc
+    return out
 
 
 class MPSEPlanner:
@@ -190,7 +220,8 @@ class MPSEPlanner:
     ``deeper_speeds`` (speed levels kept further down),
     ``n_quad`` / ``n_quad_deep`` (bins of the deviation quadrature of kernels and waypoint rewards
     at the root / below it; the two clip masses come on top),
-    ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum).
+    ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum), ``aim_fraction`` (the
+    planner credits a waypoint passed within this fraction of the scored radius, at least one cell).
 
     The local model is public after :meth:`reset`, because the explicit-POMDP baselines
     (:mod:`tvpomdp_hil.planning.baselines`) plan on exactly the same one: the kernels ``tm`` /
@@ -217,6 +248,7 @@ class MPSEPlanner:
         n_quad_deep: int = 1,
         support_mass: float = 0.9999,
         max_support: int = 64,
+        aim_fraction: float = 0.5,
     ) -> None:
         self._opts = dict(
             horizon_steps=horizon_steps,
@@ -233,6 +265,9 @@ class MPSEPlanner:
         self.n_quad_deep = n_quad_deep
         self.support_mass = support_mass
         self.max_support = max_support
+        if not 0.0 < aim_fraction <= 1.0:
+            raise ValueError(f"aim_fraction must be in (0, 1], got {aim_fraction}")
+        self.aim_fraction = aim_fraction
         self._ready = False
 
     # ------------------------------------------------------------------------------------ setup
@@ -289,12 +324,38 @@ class MPSEPlanner:
         max_off = float(np.max(np.abs(c))) if c.size else 0.0
         self._lateral_len = max(self.step_len_m * math.sin(max(max_off, 1e-3)), 1e-6)
         self.stop_action = self._slowest_action(profile)
+        check_flyable(mission, profile.reward.radius_m, self.max_leg_m)
+        # a crossing pays within the aim radius, a fraction of the scored one: the plan passes close to
+        # the centre, with room for the position error (GPS, filter lag) the scorer on truth sees
+        # (never below one cell: the crossing test starts from cell centres)
+        self.aim_radius_m = min(max(self.aim_fraction * profile.reward.radius_m, self.cell), profile.reward.radius_m)
+        # the planner's value of a waypoint: the paper's reward, or — for a vehicle whose reward pays
+        # only the goal (the rover) on a plain track mission, whose waypoints are the task — the goal's,
+        # so that reaching a waypoint outweighs cutting its corner; the scorer still scores the paper's
+        rw = profile.reward
+        self.waypoint_value = float(rw.waypoint)
+        if self.waypoint_value <= 0.0 and mission.corridor_centerline is None:
+            self.waypoint_value = float(rw.goal)
+        n = len(mission.waypoints)
+        self._values = np.full(n, self.waypoint_value)
+        self._values[-1] = rw.goal
+        self._stations = self.geometry.stations_m
+        self._value_from = _value_from(self._values, self._stations, self.gamma, self.step_len_m)
         # the terminal heuristic is smooth: evaluate it on every other cell and interpolate
         self._coarse_i, self._coarse_Mi = bilinear_upsample_matrix(self.ph, 2)
         self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
         self._last_T: tuple[float, float] | None = None
         self._layout: LocalLayout | None = None
         self._ready = True
+
+    @property
+    def max_leg_m(self) -> float:
+        """The longest leg the planner accepts (m): its waypoint's discounted value seen from the leg's
+        start, ``γ^(leg/L)``, is at least ``MIN_VALUE_RATIO`` of its value, so the value-to-go that
+        steers the vehicle along the leg is never a vanishing fraction of the other terms."""
+        if self.gamma >= 1.0:
+            return math.inf
+        return self.step_len_m * math.log(1.0 / MIN_VALUE_RATIO) / math.log(1.0 / self.gamma)
 
     @staticmethod
     def _outcomes(profile: VehicleProfile, actions: np.ndarray, n_quad: int) -> tuple[np.ndarray, ...]:
@@ -332,7 +393,7 @@ class MPSEPlanner:
         if not math.isfinite(T_hat) or not 0.0 <= T_hat <= 1.0:
             raise ValueError(f"T_hat must be in [0, 1], got {T_hat}")
         T_seq = self._T_sequence(float(t_s), float(T_hat))
-        beta = reference_bearing(self.mission, progress, belief.mean_enu)
+        beta = reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
             a = self.profile.actions[self.stop_action]
             return Decision(
@@ -401,9 +462,11 @@ class MPSEPlanner:
         pts = centres.reshape(-1, 2)
         centre = grid.frame.to_enu(np.array([grid.u0 + 0.5 * na * c, grid.v0 + 0.5 * nc * c]))
         radius = 0.5 * math.hypot(na + 2 * m, nc + 2 * m) * c
+        near = self._near_waypoints(grid, progress.next_index)
         ci, cj = self._coarse_i, self._coarse_j
         coarse = self.geometry.metrics(
-            centres[np.ix_(ci, cj)].reshape(-1, 2), progress.next_index, centre, radius
+            centres[np.ix_(ci, cj)].reshape(-1, 2), progress.next_index, centre, radius,
+            through_index=near.through_index,
         )
 
         def up(x: np.ndarray) -> np.ndarray:
@@ -422,48 +485,49 @@ class MPSEPlanner:
         def G(steps: np.ndarray) -> np.ndarray:
             return steps if g >= 1.0 else (1.0 - g**steps) / (1.0 - g)
 
-        n_rem = met.remaining_m / self.step_len_m
-        kappa = rw.waypoint / self.geometry.mean_spacing_m
+        kappa = self.waypoint_value / self.geometry.mean_spacing_m
         step_reward = np.where(met.outside_m > 0.0, rw.unsafe_step, rw.safe_step).astype(float)
-        # waypoints ahead within reach of the window, in the frame: from next_index up to the first
-        # one beyond the window (the path may come back later; not within this horizon)
-        wps = np.asarray(self.mission.waypoints, float)
-        last = len(wps) - 1
-        idx = np.arange(progress.next_index, len(wps))
-        uv = grid.frame.to_frame(wps[idx])
-        beyond = uv[:, 0] > grid.u0 + na * c + self.step_len_m + rw.radius_m
-        n_near = int(np.argmax(beyond)) if beyond.any() else idx.size
-        values_all = np.where(idx == last, rw.goal, rw.waypoint).astype(float)
-        stations = np.array([self.geometry.station_m(int(j)) for j in idx])
-        idx, uv, values = idx[:n_near], uv[:n_near], values_all[:n_near]
-        # value-to-go of the waypoints still ahead if followed at full speed: near ones count while the
-        # cell's row is before their station (the crossing rule's own test), far ones by path length
-        # γ^(lead/L) factorises into a per-waypoint and a per-cell term, and "ahead" depends on the row
-        s_cell = self.geometry.total_m - met.remaining_m
-        s_ref = float(s_cell.min())
-        per_cell = g ** ((s_ref - s_cell) / self.step_len_m)
-        per_wp = values_all * g ** ((stations - s_ref) / self.step_len_m)
-        u_rows = padded.u_centres
-        per_row = (u_rows[:, None] < uv[None, :, 0] - 1e-9).astype(float) @ per_wp[:n_near]
-        per_row += per_wp[n_near:].sum()
-        future = per_cell * np.repeat(per_row, padded.n_cross)
-        u_cell = np.repeat(u_rows, padded.n_cross)
+        # value-to-go from each cell: straight to the first waypoint still ahead of it, then along the
+        # path at full speed (``γ`` per step length ``L``). For the near waypoints "ahead" is the
+        # crossing rule's own test (the cell's row is before the station), so a waypoint is never both
+        # credited and still expected; once every near one is behind a row, its target is the first
+        # far one. With no near waypoint left and the goal among them, the row is past the goal: done.
+        u_near = near.uv[:, 0]
+        j0 = np.searchsorted(u_near - 1e-9, padded.u_centres, side="right")  # per padded row
+        left = j0 < near.idx_all.size
+        target = near.idx_all[np.minimum(j0, near.idx_all.size - 1)]
+        row_target = np.repeat(target, padded.n_cross)
+        if self.waypoint_value > 0.0:
+            wps = np.asarray(self.mission.waypoints, float)
+            d = pts.reshape(padded.n_along, padded.n_cross, 2) - wps[target][:, None, :]
+            togo = np.hypot(d[..., 0], d[..., 1]).ravel()
+            n_rem = (togo + self._stations[-1] - self._stations[row_target]) / self.step_len_m
+            future = g ** (togo / self.step_len_m) * self._value_from[row_target]
+        else:
+            # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
+            # the distance-to-go is the path length left from the cell's nearest point of the path
+            n_rem = met.remaining_m / self.step_len_m
+            future = g**n_rem * rw.goal
         terminal = (
             rw.safe_step * G(n_rem)
             + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
             + future
             - kappa * met.cross_track_m
         )
-        done = np.zeros(pts.shape[0], bool)
-        if idx.size and idx[-1] == last:
-            # rows at or past the goal's station: the crossing rule pays the goal on entering them
-            done = u_cell >= uv[-1, 0] - 1e-9
+        done = np.repeat(~left, padded.n_cross)
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
+        # rows past the last near station before a turn of 90° or more: the held frame cannot follow the
+        # turn (offsets within ±90° never bring a row back), so backing them up would charge every plan
+        # that reaches the turn within the horizon for the frame, not for the mission, and the planner
+        # would rather dawdle before it. They are absorbing instead, valued by the distance-to-go to the
+        # waypoint after the turn, as the window's padding is.
+        absorbing = done | (np.repeat(j0 >= u_near.size, padded.n_cross) if near.turn else False)
         nd = self.deep.size
         disp, row, weight = self._deep_outcomes
+        uv, values = near.uv, near.values
         r_all = waypoint_crossing_rewards(
-            np.arange(na), grid, disp, row, weight, 2 * nd, uv, values, rw.radius_m
+            np.arange(na), grid, disp, row, weight, 2 * nd, uv, values, self.aim_radius_m
         )
         rn_all, rd_all = r_all[:nd], r_all[nd:]
         return LocalLayout(
@@ -472,11 +536,33 @@ class MPSEPlanner:
             terminal,
             step_reward,
             done,
+            absorbing,
             rn_all.reshape(nd, -1),
             rd_all.reshape(nd, -1),
             uv,
             values,
         )
+
+    def _near_waypoints(self, grid: Grid, next_index: int) -> _NearWaypoints:
+        """The waypoints the window's crossing rewards represent: from ``next_index`` on, while their
+        stations ``u`` in the frame increase and lie within one step (plus the radius) of its far edge.
+
+        The crossing rule pays a waypoint on crossing its station forward, and course offsets within
+        ±90° never move a row back, so only a run of increasing stations can be paid in order. The
+        first waypoint after the run — behind a turn of 90° or more, beyond the window, or simply the
+        next one when even that is out of reach — is valued by distance in the terminal value.
+        """
+        wps = np.asarray(self.mission.waypoints, float)
+        idx = np.arange(next_index, len(wps))
+        uv = grid.frame.to_frame(wps[idx])
+        reach = grid.u0 + self.n_along * self.cell + self.step_len_m + self.profile.reward.radius_m
+        rising = np.diff(uv[:, 0], prepend=-np.inf) > 1e-9
+        ok = (uv[:, 0] <= reach) & rising
+        n_near = int(np.argmin(ok)) if not ok.all() else idx.size
+        values = self._values[idx[:n_near]]
+        idx_all = idx[: n_near + 1]
+        turn = n_near < idx.size and not bool(rising[n_near])
+        return _NearWaypoints(uv[:n_near], values, idx_all, int(idx_all[-1]), turn)
 
     # ------------------------------------------------------------------------------------ backups
 
@@ -484,7 +570,8 @@ class MPSEPlanner:
         """``W_1 = r + γ V_1`` on the padded grid, by backward induction from the terminal heuristic."""
         g = self.gamma
         V = lay.terminal
-        inner_done = lay.done[self.interior]
+        inner_absorbing = lay.absorbing[self.interior]
+        inner_terminal = lay.terminal[self.interior]
         for d in range(self.horizon - 1, 0, -1):
             W = lay.step_reward + g * V
             T = float(T_seq[d])
@@ -496,7 +583,7 @@ class MPSEPlanner:
                 q += coef[:, k, None] * Y[basis.idx[:, k]]
             v_in = q.max(axis=0)
             V = lay.terminal.copy()
-            V[self.interior] = np.where(inner_done, 0.0, v_in)
+            V[self.interior] = np.where(inner_absorbing, inner_terminal, v_in)
         return lay.step_reward + g * V
 
     def root_q(self, lay: LocalLayout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray) -> np.ndarray:
@@ -507,7 +594,6 @@ class MPSEPlanner:
         cols = cells % self.n_cross
         urows, rinv = np.unique(rows, return_inverse=True)
         A = len(self.profile.actions)
-        rw = self.profile.reward
         disp, row, weight = self.root_outcomes
         # only waypoints one step can cross (either way) from the support's rows
         u_rows = grid.u_centres[urows]
@@ -515,7 +601,7 @@ class MPSEPlanner:
             lay.wps_uv[:, 0] <= u_rows[-1] + self.step_len_m + grid.cell_m
         )
         r_all = waypoint_crossing_rewards(
-            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], rw.radius_m
+            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], self.aim_radius_m
         )[:, rinv, cols]  # (2A, K)
         rn, rd = r_all[:A], r_all[A:]
         p = self.interior[cells]  # (K,) flat padded index
