@@ -46,6 +46,8 @@ class RunOptions:
     mission_file: str | None = None
     wait_timeout_s: float = 60.0
     extra_metadata: dict[str, Any] = field(default_factory=dict)
+    #: extra record sinks ``sink(topic, data, t_ns)``, e.g. the live view (:class:`~tvpomdp_hil.live.LiveView`)
+    sinks: tuple[Callable[[str, dict[str, Any], int], None], ...] = ()
 
 
 def default_log_path(vehicle: str, scenario: str, planner: str, seed: int, directory: Path = DEFAULT_LOG_DIR) -> Path:
@@ -113,6 +115,7 @@ def run_mission(
         vehicle, brain, log, duration_s=options.duration_s, lockstep=options.lockstep, on_tick=on_tick,
         on_ready=on_ready, truth=options.truth,
         mission_loader=(lambda origin: load_mission_file(options.mission_file, origin)) if options.mission_file else None, wait_timeout_s=options.wait_timeout_s, log_path=str(log_path),
+        sinks=options.sinks,
     )
     try:
         return controller.run()

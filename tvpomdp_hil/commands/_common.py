@@ -6,12 +6,16 @@ Imported by every verb's ``--help``, so it imports no heavy module at its top (s
 from __future__ import annotations
 
 import argparse
+import contextlib
+import sys
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ConfigError
 
 if TYPE_CHECKING:
     from ..controller import BrainSettings
+    from ..live import LiveView
     from ..missions import Mission
     from ..profiles import VehicleProfile
     from ..scenarios import Scenario
@@ -46,6 +50,25 @@ def brain_settings(args: argparse.Namespace) -> BrainSettings:
     if not 0.0 <= args.prior_t <= 1.0:
         raise ConfigError(f"--prior-t must be in [0, 1], got {args.prior_t}")
     return BrainSettings(planner=args.planner, estimator=args.estimator, prior_T=args.prior_t, seed=args.seed)
+
+
+def add_live_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the log's topics live to Foxglove on ws://127.0.0.1:PORT "
+                        "(default port 8765; 0: any free port)")
+
+
+@contextlib.contextmanager
+def live_view(port: int | None) -> Iterator[LiveView | None]:
+    """The live view on ``port`` for the mission's lifetime (None: no ``--live``); its URL goes to stderr."""
+    if port is None:
+        yield None
+        return
+    from ..live import LiveView
+
+    with LiveView(port) as view:
+        print(f"live view: {view.url} (Foxglove: Open connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+        yield view
 
 
 def resolve_vehicle_and_scenario(vehicle: str | None, scenario: str | None) -> tuple[VehicleProfile, Scenario]:

@@ -9,7 +9,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import TvpomdpError
-from ._common import add_brain_arguments, brain_settings, format_summary, resolve_vehicle_and_scenario
+from ._common import (
+    add_brain_arguments,
+    add_live_argument,
+    brain_settings,
+    format_summary,
+    live_view,
+    resolve_vehicle_and_scenario,
+)
 
 if TYPE_CHECKING:
     from ..controller import MissionController
@@ -29,6 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None, metavar="FILE", help="sign the link (SITL and controller)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_live_argument(p)
     add_brain_arguments(p)
 
 
@@ -65,12 +73,13 @@ def run(args: argparse.Namespace) -> int:
             bar.update(n - bar.n)
 
     try:
-        with SitlProcess(sitl_args) as sitl:
+        with live_view(args.live) as live, SitlProcess(sitl_args) as sitl:
             options = RunOptions(
                 connect_url=("tcp:" + sitl.links[1].split(":", 1)[1]) if args.signing_key else sitl.tcp_url,
                 duration_s=duration, brain=settings, lockstep=lockstep,
                 speedup=args.speedup if not lockstep else 1.0, signing_key=key,
                 log_path=Path(args.log) if args.log else None, scenario=scenario.name,
+                sinks=(live,) if live is not None else (),
             )
             result = run_mission(profile, scenario.mission, options, on_tick=tick)
     except RuntimeError as exc:  # the SITL failed to start

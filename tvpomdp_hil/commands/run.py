@@ -9,7 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import TvpomdpError
-from ._common import add_brain_arguments, brain_settings, format_summary, resolve_vehicle_and_scenario
+from ._common import (
+    add_brain_arguments,
+    add_live_argument,
+    brain_settings,
+    format_summary,
+    live_view,
+    resolve_vehicle_and_scenario,
+)
 
 NAME = "run"
 HELP = "fly a mission against an autopilot over MAVLink (serial, UDP or TCP)"
@@ -35,6 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speedup", type=float, default=1.0, help="the SITL's speed-up (timers scale with it)")
     p.add_argument("--yes", action="store_true", help="arm without asking (non-interactive use)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_live_argument(p)
     add_brain_arguments(p)
 
 
@@ -58,20 +66,22 @@ def run(args: argparse.Namespace) -> int:
     profile, scenario = resolve_vehicle_and_scenario(args.vehicle, args.scenario)
     settings = brain_settings(args)
     mission = scenario.mission
-    options = RunOptions(
-        connect_url=args.connect,
-        duration_s=args.duration or scenario.duration_s,
-        brain=settings,
-        lockstep=args.lockstep,
-        speedup=args.speedup,
-        truth=not args.no_truth,
-        gcs_sysid=args.gcs_sysid,
-        signing_key=parse_signing_key(args.signing_key),
-        log_path=Path(args.log) if args.log else None,
-        scenario=scenario.name,
-        mission_file=args.mission,
-    )
-    result = run_mission(profile, mission, options, on_ready=lambda s: confirm(s, args.yes))
+    with live_view(args.live) as live:
+        options = RunOptions(
+            connect_url=args.connect,
+            duration_s=args.duration or scenario.duration_s,
+            brain=settings,
+            lockstep=args.lockstep,
+            speedup=args.speedup,
+            truth=not args.no_truth,
+            gcs_sysid=args.gcs_sysid,
+            signing_key=parse_signing_key(args.signing_key),
+            log_path=Path(args.log) if args.log else None,
+            scenario=scenario.name,
+            mission_file=args.mission,
+            sinks=(live,) if live is not None else (),
+        )
+        result = run_mission(profile, mission, options, on_ready=lambda s: confirm(s, args.yes))
     if args.json:
         print(json.dumps({**result.summary, "end_reason": result.end_reason, "log": result.log_path}))
     else:
