@@ -21,8 +21,9 @@ is spent. The action is the best by the regularised lower bound ``μ(b0, a)``.
 the model with ``T_{t0+Δ}`` (the ``t`` argument of :meth:`ScenarioModel.step`). A stationary model
 ignores ``t``, which is plain DESPOT; with a constant ``T`` the two are the same computation.
 
-Cost per trial: one node expansion (``|A_Δ|`` vectorised steps over the node's scenarios, plus the
-model's bounds of the new children) and a backup of the path. Pure: no clock unless injected.
+Cost per trial: one node expansion (``|A_Δ|`` vectorised steps over the node's scenarios, or one
+batched ``step_actions`` call; the children grouped by one stable sort; the model's bounds of the new
+children in one call) and a backup of the path. Pure: no clock unless injected.
 """
 
 from __future__ import annotations
@@ -56,7 +57,12 @@ class ScenarioModel(Protocol):
     def step(
         self, states: np.ndarray, t: int, action: int, u: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(next_states, rewards, observations)`` of ``action`` at time ``t`` with numbers ``u`` (n, 2)."""
+        """``(next_states, rewards, observations)`` of ``action`` at time ``t`` with numbers ``u`` (n, 2).
+
+        Observations are integer codes. A model may also define ``step_actions(states, t, actions, u)``
+        returning the same three arrays stacked ``(len(actions), n)`` — every action's step at once;
+        the search then uses it for node expansions (it must equal the rows of :meth:`step`).
+        """
         ...
 
     def bounds(
@@ -159,13 +165,21 @@ class _Tree:
         u = self.u[node.particles, d]
         n = node.states.size
         rho = np.zeros(acts.size)
-        ns_all = np.empty((acts.size, n), np.int64)
-        obs_all = np.empty((acts.size, n), np.int64)
-        for i, a in enumerate(acts.tolist()):
-            ns, r, obs = self.model.step(node.states, self.t0 + d, a, u)
-            rho[i] = disc * float(r.sum()) / self.K
-            ns_all[i] = ns
-            obs_all[i] = obs
+        batched = getattr(self.model, "step_actions", None)
+        if batched is not None:
+            ns_all, r_all, obs_all = batched(node.states, self.t0 + d, acts, u)
+            ns_all = np.asarray(ns_all, np.int64)
+            obs_all = np.asarray(obs_all, np.int64)
+            for i in range(acts.size):  # row by row: the same sums as one step() per action
+                rho[i] = disc * float(r_all[i].sum()) / self.K
+        else:
+            ns_all = np.empty((acts.size, n), np.int64)
+            obs_all = np.empty((acts.size, n), np.int64)
+            for i, a in enumerate(acts.tolist()):
+                ns, r, obs = self.model.step(node.states, self.t0 + d, a, u)
+                rho[i] = disc * float(r.sum()) / self.K
+                ns_all[i] = ns
+                obs_all[i] = obs
         node.children, states, parts = self._children(node, ns_all, obs_all)
         self.leaf_bounds([c for kids in node.children for c in kids], states, parts)
         node.acts = acts
@@ -393,6 +407,18 @@ class ExplicitScenarioModel:
         ns = np.minimum((cumT[action * S + states] < u[:, :1]).sum(axis=1), S - 1)
         obs = np.minimum((self._cumO[action * S + ns] < u[:, 1:2]).sum(axis=1), p.n_obs - 1)
         return ns, p.R[states, action], obs
+
+    def step_actions(
+        self, states: np.ndarray, t: int, actions: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` of every action in ``actions`` at once, stacked ``(len(actions), n)``."""
+        p = self.p
+        S = p.n_states
+        cumT = self._tables(t)[1]
+        rows = actions[:, None] * S + states[None, :]  # (A', n)
+        ns = np.minimum((cumT[rows] < u[None, :, :1]).sum(axis=2), S - 1)
+        obs = np.minimum((self._cumO[actions[:, None] * S + ns] < u[None, :, 1:2]).sum(axis=2), p.n_obs - 1)
+        return ns, p.R[states[None, :], actions[:, None]], obs
 
     def bounds(
         self, states: np.ndarray, t: int, u: np.ndarray, groups: np.ndarray, n_groups: int
