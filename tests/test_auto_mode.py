@@ -145,3 +145,20 @@ def test_an_upload_the_autopilot_refuses_fails_before_arming(usv, tmp_path: Path
         fly(sc, prof, Mission("track", too_many, np.zeros(2)), log)
     kinds = [r.data.get("kind") for r in LogReader(log, topics=[topics.EVENT]).read_all()]
     assert "mission_start" not in kinds and "auto" not in kinds
+
+
+@pytest.mark.slow
+def test_experiment_runs_autopilot_auto_rows_beside_a_planner(tmp_path: Path) -> None:
+    from tvpomdp_hil.experiment import ExperimentConfig, run_experiment
+
+    cfg = ExperimentConfig(table=None, scenario_files=["usv-s2"], planners=[AUTO_PLANNER, "nominal"], seeds=2,
+                           duration_s=40.0, jobs=2, out_dir=tmp_path / "exp", plots=False)
+    res = run_experiment(cfg, progress=False, note=lambda _m: None)
+    assert not res.failed, [r["error"] for r in res.failed]
+    auto = [r for r in res.rows if r["planner"] == AUTO_PLANNER]
+    assert len(auto) == 2 and {r["estimator"] for r in auto} == {"none"}
+    assert all(r["mae"] is None and r["decisions"] >= 4 and r["end_reason"].startswith("time limit") for r in auto)
+    assert all(Path(r["log"]).exists() for r in auto)
+    tables = res.tables_path.read_text(encoding="utf-8")
+    assert "## Against the autopilot's own AUTO mode" in tables
+    assert "| usv-s2 | waypoints followed |" in tables and "paired" in tables

@@ -277,8 +277,9 @@ class AutoMissionRunner:
                 if time.monotonic() > deadline_wall:
                     raise
                 self.event("arm_retry", f"arming refused, retrying: {exc}", level=3)
-                for _ in range(50 if self.lockstep else 1):
-                    self._advance(1.0)
+                resume = self._clock_s() + 1.0
+                while self._clock_s() < resume:
+                    self._advance(0.05)
         self.t0_boot_s = t_armed_ns / 1e9
         self.event("mission_start", f"armed in AUTO; mission clock starts at vehicle time {self.t0_boot_s:.3f} s")
 
@@ -411,7 +412,8 @@ def run_auto_mission(
 ) -> RunResult:
     """Connect, upload ``mission``, fly it in AUTO and log it like a controller run; return the metrics.
 
-    ``options.brain`` is recorded (its seed names the run) but no planner or estimator runs.
+    ``options.brain`` is recorded (its seed names the run) but no planner or estimator runs;
+    ``options.mission_file`` is not read (the mission is ``mission``).
     """
     s = options.brain
     log_path = options.log_path or default_log_path(profile.name, options.scenario, AUTO_PLANNER, s.seed)
@@ -426,7 +428,14 @@ def run_auto_mission(
     }
     link = connect(options.connect_url, source_system=options.gcs_sysid, signing_key=options.signing_key,
                    tcp_retries=20)
-    vehicle = MissionVehicle(link, lockstep=options.lockstep)
+    k = max(1.0, float(options.speedup)) if not options.lockstep else 1.0
+    t_start = time.monotonic()
+
+    def vehicle_clock() -> float:  # vehicle seconds when the SITL runs K times faster than the wall (as run_mission)
+        return (time.monotonic() - t_start) * k
+
+    vehicle = MissionVehicle(link, clock=vehicle_clock, lockstep=options.lockstep, command_timeout_s=3.0 * k,
+                             command_retry_s=1.0 * k)
     try:
         log = LogWriter(log_path, metadata=metadata)
     except Exception:
