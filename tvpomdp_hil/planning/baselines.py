@@ -687,6 +687,55 @@ class _GridScenarioModel:
         obs = np.where(ns == self.sink, -1, (rows // self.block) * self.blocks_per_row + cols // self.block)
         return ns, r, obs
 
+    def step_actions(
+        self, states: np.ndarray, t: int, actions: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` of every action in ``actions`` at once, stacked ``(len(actions), n)`` (the same
+        numbers: DESPOT's node expansion calls this instead of one ``step`` per action)."""
+        pl = self.pl
+        acts = np.asarray(actions, np.int64)
+        ns = np.tile(states, (acts.size, 1))
+        r = np.zeros(ns.shape)
+        go = self.live[states]
+        s = states[go]
+        if s.size:
+            T = float(self.ctx.T_seq[min(t, pl.H - 1)])
+            u0 = u[go, 0]
+            nominal = u0 < T
+            vn = np.where(nominal, u0 / max(T, 1e-12), 0.0)
+            vd = np.where(nominal, 0.0, (u0 - T) / max(1.0 - T, 1e-12))
+            iN = self._pick_rows(self.cumN[acts], pl.n_cnt[acts], vn)
+            iD = self._pick_rows(self.cumD[acts], pl.d_cnt[acts], vd)
+            a2 = acts[:, None]
+            off = np.where(nominal, pl.n_off[a2, iN], pl.d_off[a2, iD])
+            nxt = s[None, :] + off
+            if t == 0:
+                pos = self.root_pos[s][None, :]
+                wp = np.where(nominal, self.root_rn[a2, pos], self.root_rd[a2, pos])
+            else:
+                row = self.deep_row[acts][:, None]
+                inner = pl.row_of[s][None, :]
+                lay = self.ctx.lay
+                wp = np.where(nominal, lay.deep_rn[row, inner], lay.deep_rd[row, inner])
+            rew = wp + self.step_reward[nxt]
+            off_grid = ~self.is_interior[nxt]
+            rew = rew + np.where(off_grid, self.gamma * self.rest[nxt], 0.0)
+            ns[:, go] = np.where(off_grid, self.sink, nxt)
+            r[:, go] = rew
+        rows, cols = np.divmod(ns, pl.pw)
+        obs = np.where(ns == self.sink, -1, (rows // self.block) * self.blocks_per_row + cols // self.block)
+        return ns, r, obs
+
+    @staticmethod
+    def _pick_rows(cum: np.ndarray, cnt: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """:meth:`_pick` for each row of ``cum`` ``(A', K)`` with its own entry count: ``(A', n)``."""
+        K = cum.shape[1]
+        last = cum[np.arange(cum.shape[0]), cnt - 1][:, None]
+        c = np.where(np.arange(K)[None, :] < cnt[:, None], cum / last, np.inf)
+        # searchsorted(side="right") on a non-decreasing row = how many entries are <= v
+        idx = (c[:, None, :] <= v[None, :, None]).sum(axis=2)
+        return np.minimum(idx, (cnt - 1)[:, None])
+
     def bounds(
         self, states: np.ndarray, t: int, u: np.ndarray, groups: np.ndarray, n_groups: int
     ) -> tuple[np.ndarray, np.ndarray]:
