@@ -66,3 +66,53 @@ def test_bad_mission_files_name_what_is_wrong(tmp_path: Path, content: str, frag
 def test_missing_mission_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="mission file not found"):
         load_mission_file(tmp_path / "none.plan", HOME)
+
+
+# ------------------------------------------------------------------ infeasible missions are refused
+
+
+def _refusal(waypoints, vehicle: str = "usv") -> str:
+    from tvpomdp_hil.errors import ConfigError
+    from tvpomdp_hil.missions import Mission
+    from tvpomdp_hil.planning import MPSEPlanner
+    from tvpomdp_hil.profiles import load_profile
+
+    pl = MPSEPlanner()
+    with pytest.raises(ConfigError) as e:
+        pl.reset(Mission("track", np.asarray(waypoints, float), np.zeros(2)), load_profile(vehicle))
+    return str(e.value)
+
+
+def test_waypoint_within_the_radius_of_the_previous_is_refused() -> None:
+    msg = _refusal([[0.0, 40.0], [1.0, 41.0], [40.0, 40.0]])
+    assert "waypoint 2" in msg and "1.41 m from waypoint 1" in msg and "3 m reach radius" in msg
+
+
+def test_first_waypoint_at_home_is_refused() -> None:
+    msg = _refusal([[0.0, 0.0], [40.0, 0.0]])
+    assert "waypoint 1" in msg and "from the start" in msg
+
+
+def test_leg_beyond_the_planners_reach_is_refused() -> None:
+    msg = _refusal([[10.0, 0.0], [10.0, 3000.0]], "turtlebot")  # rover: ~1.8 km at most
+    assert "waypoint 2" in msg and "3000 m from waypoint 1" in msg and "add waypoints" in msg
+
+
+def test_non_finite_waypoint_is_refused() -> None:
+    msg = _refusal([[10.0, 0.0], [float("nan"), 5.0]])
+    assert "waypoint 2" in msg and "not finite" in msg
+
+
+def test_too_many_waypoints_are_refused() -> None:
+    n = 10001
+    msg = _refusal(np.column_stack([10.0 * np.arange(1, n + 1), np.zeros(n)]))
+    assert "10001 waypoints" in msg and "10000" in msg
+
+
+def test_every_leg_within_limits_is_accepted() -> None:
+    from tvpomdp_hil.missions import Mission
+    from tvpomdp_hil.planning import MPSEPlanner
+    from tvpomdp_hil.profiles import load_profile
+
+    pl = MPSEPlanner()
+    pl.reset(Mission("track", np.array([[3.5, 0.0], [503.5, 0.0], [503.5, 3.5]]), np.zeros(2)), load_profile("usv"))
