@@ -63,6 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--gps-glitch", action="append", default=[], metavar="START,DUR,NORTH_M,EAST_M", help="position jump window (SIM_GPS_GLT_*); repeatable")
     f.add_argument("--gps-bad", action="append", default=[], metavar="START,DUR,KIND",
                    help="bad fixes: kind 1 lat/lon INT32_MAX, 2 fix_type 2, 3 time backwards, 4 fix_type 0; repeatable")
+    f.add_argument("--reboot", action="append", default=[], metavar="START[,DUR]",
+                   help="the autopilot reboots at START: silent DUR s (default 5), then back disarmed in MANUAL with "
+                        "its boot clock restarted and default stream rates; repeatable")
     f.add_argument("--gps-bad-pct", type=float, default=None, metavar="PCT", help="random bad fixes (SIM_GPS_BAD_PCT)")
 
 
@@ -137,6 +140,18 @@ def fault_windows(args: argparse.Namespace) -> tuple[dict[str, float], ExtraFaul
     return o, extra
 
 
+def reboot_windows(args: argparse.Namespace) -> tuple[tuple[float, float], ...]:
+    """``--reboot START[,DUR]`` windows (simulated s since boot; DUR defaults to 5 s)."""
+    out = []
+    for w in args.reboot:
+        a = [_num("--reboot", x) for x in _floats("--reboot", w, 1, 2)]
+        start, dur = a[0], (a[1] if len(a) == 2 else 5.0)
+        if start < 0 or dur <= 0:
+            raise ConfigError(f"--reboot {w!r}: start must be >= 0 and duration > 0")
+        out.append((start, dur))
+    return tuple(out)
+
+
 def param_assignments(args: argparse.Namespace) -> dict[str, float]:
     o: dict[str, float] = {}
     for kv in args.param:
@@ -180,7 +195,7 @@ def build_server(args: argparse.Namespace) -> SitlServer:
         duration_s=args.duration, max_wall_s=args.max_wall_s,
         epoch_us=None if args.epoch is None else int(args.epoch * 1e6),
         signing_key=None if args.signing_key is None else load_key(args.signing_key),
-        gps_repeat=args.gps_repeat, gps_time_zero=args.gps_time_zero,
+        gps_repeat=args.gps_repeat, gps_time_zero=args.gps_time_zero, reboots=reboot_windows(args),
     )
     return SitlServer(cfg, opts)
 

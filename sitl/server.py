@@ -4,6 +4,12 @@ side of the wire (streams, announcements, parameters); :mod:`sitl.handlers` is t
 Every incoming message is handled at the current simulated time; telemetry is due on simulated
 time; STATUSTEXT and state-change announcements go out on the tick they happen. In lockstep mode
 time moves only when a client sends a TIMESYNC request (see :mod:`sitl`).
+
+A simulated reboot (``ServerOptions.reboots``: start, duration in simulated s) makes the autopilot
+silent for the duration (nothing out, nothing handled; in lockstep the simulator's own TIMESYNC
+replies still run the clock), then it comes back as a rebooted ArduPilot does: disarmed, in MANUAL,
+its boot clock (``time_boot_ms``, GPS ``time_usec``) counting from the power-on, and every link back
+at the default stream rates (requested intervals are lost).
 """
 
 from __future__ import annotations
@@ -18,13 +24,14 @@ import time
 from dataclasses import dataclass, field
 from typing import TextIO
 
+from .autopilot import Mode
 from .faults import LinkFaultConfig, LinkFaults
 from .handlers import MessageHandlers
 from .links import Channel, Endpoint, LinkSpec, open_endpoint
 from .mavlink import mavlink
 from .missionproto import MissionProtocol
 from .signing import Signing
-from .streams import STREAMABLE, msg_id
+from .streams import STREAMABLE, StreamTable, msg_id
 from .telemetry import Telemetry
 from .vehicle import TICK_US, SimConfig, VehicleSim
 
@@ -50,6 +57,8 @@ class ServerOptions:
     """Stream GPS_RAW_INT at its interval, repeating the latest reading (ArduPilot's behaviour)."""
     gps_time_zero: bool = False
     """GPS_RAW_INT with ``time_usec = 0`` (PX4 SIH's behaviour)."""
+    reboots: tuple[tuple[float, float], ...] = ()
+    """Simulated reboots: (start s, silent s) since boot (module docstring)."""
     out: TextIO = field(default=sys.stdout)
 
 
@@ -94,6 +103,8 @@ class SitlServer(MessageHandlers):
         self._text_id = 0
         self._known_peers: set[tuple[int, tuple[str, int] | None]] = set()
         self._speedup = opts.speedup
+        self._reboots = sorted((int(t0 * 1e6), int(d * 1e6)) for t0, d in opts.reboots if d > 0)
+        self._silent_until_us: int | None = None
         self._wall0 = time.monotonic()
         self._sim0_us = 0
 
@@ -115,7 +126,7 @@ class SitlServer(MessageHandlers):
         return [c for e in self.endpoints for c in e.channels]
 
     def send(self, ch: Channel, msg: mavlink.MAVLink_message, bypass_faults: bool = False) -> None:
-        if not ch.alive:
+        if not ch.alive or (self._silent_until_us is not None and not bypass_faults):
             return
         try:
             frame = ch.encode(msg)
@@ -159,6 +170,7 @@ class SitlServer(MessageHandlers):
         sim = self.sim
         sim.tick()
         now = sim.now_us
+        self._reboot_step(now)
         while self._in_q and self._in_q[0][0] <= now:
             _, _, ch, m = heapq.heappop(self._in_q)
             self._handle(ch, m)
@@ -197,6 +209,24 @@ class SitlServer(MessageHandlers):
             for ch in ep.channels:
                 if ch.pending:
                     ep.flush(ch)
+
+    def _reboot_step(self, now: int) -> None:
+        """Enter a due reboot (disarm, MANUAL, silence) or come back from one (boot clock, streams)."""
+        if self._silent_until_us is None and self._reboots and now >= self._reboots[0][0]:
+            start, dur = self._reboots.pop(0)
+            self._silent_until_us = start + dur
+            ap = self.sim.autopilot
+            ap.disarm()
+            ap.set_mode(int(Mode.MANUAL))
+            self.tele.boot_offset_us = start
+            print(f"sitl: reboot at sim {start / 1e6:.3f} s, silent for {dur / 1e6:.3f} s", file=self.opts.out,
+                  flush=True)
+        elif self._silent_until_us is not None and now >= self._silent_until_us:
+            self._silent_until_us = None
+            gps_iv = int(round(1e6 / max(1.0, self.p["SIM_GPS1_HZ"])))
+            for ch in self.channels:
+                ch.streams = StreamTable.rover_defaults(gps_iv)
+            self._next_hb_us = now  # the first heartbeat of the new boot goes out at once
 
     def _streams(self, now: int) -> None:
         sim = self.sim
@@ -290,6 +320,8 @@ class SitlServer(MessageHandlers):
         for m in ch.parse(data):
             self.counters.rx_msgs += 1
             lockstep_ctl = self.opts.lockstep and m.get_type() == "TIMESYNC"
+            if self._silent_until_us is not None and not lockstep_ctl:
+                continue  # the autopilot is rebooting: nobody listens
             due = self.sim.now_us if lockstep_ctl else self.faults.incoming(self.sim.now_us)
             if due is None:
                 continue

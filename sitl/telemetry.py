@@ -53,6 +53,15 @@ class Telemetry:
         self.sim = sim
         self.epoch_us = epoch_us
         self.gps_time_zero = gps_time_zero
+        self.boot_offset_us = 0
+        """Simulated time of the autopilot's last power-on: its boot clock (``time_boot_ms``, the
+        GPS's ``time_usec``) counts from there, so it restarts at a simulated reboot."""
+
+    def _boot_us(self) -> int:
+        return max(0, self.sim.now_us - self.boot_offset_us)
+
+    def _boot_ms(self) -> int:
+        return self._boot_us() // 1000
 
     # ------------------------------------------------------------------ identity and state
     def heartbeat(self) -> mavlink.MAVLink_message:
@@ -99,7 +108,7 @@ class Telemetry:
     def system_time(self) -> mavlink.MAVLink_message:
         s = self.sim
         unix = self.epoch_us + s.now_us if s.autopilot.gps_fix_ok or s.fix is not None else 0
-        return mavlink.MAVLink_system_time_message(unix, s.now_us // 1000)
+        return mavlink.MAVLink_system_time_message(unix, self._boot_ms())
 
     def ekf_status_report(self) -> mavlink.MAVLink_message:
         ap = self.sim.autopilot
@@ -113,7 +122,7 @@ class Telemetry:
         )
 
     def vibration(self) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_vibration_message(self.sim.now_us, 0.0027, 0.0030, 0.0027, 0, 0, 0)
+        return mavlink.MAVLink_vibration_message(self._boot_us(), 0.0027, 0.0030, 0.0027, 0, 0, 0)
 
     def mission_current(self, total: int) -> mavlink.MAVLink_message:
         ap = self.sim.autopilot
@@ -132,7 +141,7 @@ class Telemetry:
         s = self.sim
         roll, pitch, _ = self._roll_pitch()
         st = s.state
-        return mavlink.MAVLink_attitude_message(s.now_us // 1000, roll, pitch, wire_yaw(st.yaw_rad), 0.0, 0.0, st.yaw_rate_rad_s)
+        return mavlink.MAVLink_attitude_message(self._boot_ms(), roll, pitch, wire_yaw(st.yaw_rad), 0.0, 0.0, st.yaw_rate_rad_s)
 
     def ahrs(self) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_ahrs_message(0.0, 0.0, 0.0, 0.0, 0.0, 0.2, 0.02)
@@ -150,25 +159,25 @@ class Telemetry:
 
     def raw_imu(self) -> mavlink.MAVLink_message:
         mx, my, mz = self._mag()
-        return mavlink.MAVLink_raw_imu_message(self.sim.now_us, 0, 0, -1001, 0, 0, 0, mx, my, mz, 0, 2514)
+        return mavlink.MAVLink_raw_imu_message(self._boot_us(), 0, 0, -1001, 0, 0, 0, mx, my, mz, 0, 2514)
 
     def scaled_imu2(self) -> mavlink.MAVLink_message:
         mx, my, mz = self._mag()
-        return mavlink.MAVLink_scaled_imu2_message(self.sim.now_us // 1000, 0, 0, -1001, 0, 0, 0, mx, my, mz, 2514)
+        return mavlink.MAVLink_scaled_imu2_message(self._boot_ms(), 0, 0, -1001, 0, 0, 0, mx, my, mz, 2514)
 
     def scaled_imu3(self) -> mavlink.MAVLink_message:
         mx, my, mz = self._mag()
-        return mavlink.MAVLink_scaled_imu3_message(self.sim.now_us // 1000, 0, 0, 0, 0, 0, 0, mx, my, mz, 0)
+        return mavlink.MAVLink_scaled_imu3_message(self._boot_ms(), 0, 0, 0, 0, 0, 0, mx, my, mz, 0)
 
     def _press(self) -> float:
         alt = self.sim.home_geo.alt_m
         return 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
 
     def scaled_pressure(self) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_scaled_pressure_message(self.sim.now_us // 1000, self._press(), 0.0, 2578, 0)
+        return mavlink.MAVLink_scaled_pressure_message(self._boot_ms(), self._press(), 0.0, 2578, 0)
 
     def scaled_pressure2(self) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_scaled_pressure2_message(self.sim.now_us // 1000, self._press() + 0.015, 0.0, 2578, 0)
+        return mavlink.MAVLink_scaled_pressure2_message(self._boot_ms(), self._press() + 0.015, 0.0, 2578, 0)
 
     # ------------------------------------------------------------------ position
     def gps_raw_int(self) -> mavlink.MAVLink_message:
@@ -176,7 +185,7 @@ class Telemetry:
         if f is None:
             return mavlink.MAVLink_gps_raw_int_message(0, 0, 0, 0, 0, 65535, 65535, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return mavlink.MAVLink_gps_raw_int_message(
-            0 if self.gps_time_zero else f.time_us, f.fix_type, f.lat_e7, f.lon_e7, f.alt_mm, f.eph, f.epv, f.vel_cms, f.cog_cdeg % 65536, f.satellites,
+            0 if self.gps_time_zero else max(0, f.time_us - self.boot_offset_us), f.fix_type, f.lat_e7, f.lon_e7, f.alt_mm, f.eph, f.epv, f.vel_cms, f.cog_cdeg % 65536, f.satellites,
             f.alt_mm, f.h_acc_mm, f.v_acc_mm, f.vel_acc_mm, 0, 0,
         )
 
@@ -196,7 +205,7 @@ class Telemetry:
         home_alt = int(round(s.home_geo.alt_m * 1000.0)) if s.autopilot.home_ne is not None else 0
         hdg = int(round(math.degrees(s.state.yaw_rad) * 100.0)) % 36000
         return mavlink.MAVLink_global_position_int_message(
-            s.now_us // 1000, lat, lon, alt_mm, alt_mm - home_alt,
+            self._boot_ms(), lat, lon, alt_mm, alt_mm - home_alt,
             int(round(s.nav.vn_mps * 100.0)), int(round(s.nav.ve_mps * 100.0)), 0, hdg,
         )
 
@@ -205,7 +214,7 @@ class Telemetry:
         if not s.autopilot.origin_set:
             return None
         n = s.nav
-        return mavlink.MAVLink_local_position_ned_message(s.now_us // 1000, n.north_m, n.east_m, 0.0, n.vn_mps, n.ve_mps, 0.0)
+        return mavlink.MAVLink_local_position_ned_message(self._boot_ms(), n.north_m, n.east_m, 0.0, n.vn_mps, n.ve_mps, 0.0)
 
     def vfr_hud(self) -> mavlink.MAVLink_message:
         s = self.sim
@@ -222,7 +231,7 @@ class Telemetry:
         lat, lon, _ = s.frame.to_geodetic(h[0], h[1], 0.0)
         return mavlink.MAVLink_home_position_message(
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(s.home_geo.alt_m * 1000.0)), h[0], h[1], 0.0, NAN4,
-            0.0, 0.0, 0.0, s.now_us,
+            0.0, 0.0, 0.0, self._boot_us(),
         )
 
     def gps_global_origin(self) -> mavlink.MAVLink_message | None:
@@ -231,7 +240,7 @@ class Telemetry:
             return None
         g = s.home_geo
         return mavlink.MAVLink_gps_global_origin_message(
-            int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)), int(round(g.alt_m * 1000.0)), s.now_us
+            int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)), int(round(g.alt_m * 1000.0)), self._boot_us()
         )
 
     # ------------------------------------------------------------------ control outputs
@@ -240,17 +249,17 @@ class Telemetry:
         a = s.autopilot.last_actuation
         steer = int(round(1500 + 500 * a.steering))
         thr = int(round(1500 + 500 * a.throttle))
-        return mavlink.MAVLink_servo_output_raw_message(s.now_us & 0xFFFFFFFF, 0, steer, 0, thr, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        return mavlink.MAVLink_servo_output_raw_message(self._boot_us() & 0xFFFFFFFF, 0, steer, 0, thr, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def rc_channels(self) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_rc_channels_message(
-            self.sim.now_us // 1000, 8, 1500, 1500, 1500, 1500, 1800, 1000, 1000, 1800, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 255
+            self._boot_ms(), 8, 1500, 1500, 1500, 1500, 1800, 1000, 1000, 1800, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 255
         )
 
     def rc_channels_scaled(self) -> mavlink.MAVLink_message:
         a = self.sim.autopilot.last_actuation
         return mavlink.MAVLink_rc_channels_scaled_message(
-            self.sim.now_us // 1000, 0, int(10000 * a.steering), 0, int(10000 * a.throttle), 0, 0, 0, 0, 0, 255
+            self._boot_ms(), 0, int(10000 * a.steering), 0, int(10000 * a.throttle), 0, 0, 0, 0, 0, 255
         )
 
     def nav_controller_output(self) -> mavlink.MAVLink_message | None:
@@ -279,7 +288,7 @@ class Telemetry:
             return None
         lat, lon, _ = s.frame.to_geodetic(tgt[0], tgt[1], 0.0)
         return mavlink.MAVLink_position_target_global_int_message(
-            s.now_us // 1000, 0, 65016, int(round(lat * 1e7)), int(round(lon * 1e7)), s.home_geo.alt_m, 0, 0, 0, 0, 0, 0, 0, 0
+            self._boot_ms(), 0, 65016, int(round(lat * 1e7)), int(round(lon * 1e7)), s.home_geo.alt_m, 0, 0, 0, 0, 0, 0, 0, 0
         )
 
     # ------------------------------------------------------------------ ground truth (evaluation only)
@@ -297,7 +306,7 @@ class Telemetry:
     def truth_values(self) -> list[mavlink.MAVLink_message]:
         """NAMED_VALUE_FLOAT ground truth: TRUE_T, TRUE_DEV (deg), TRUE_PER (period index), MISSION_T (s)."""
         s = self.sim
-        ms = s.now_us // 1000
+        ms = self._boot_ms()
         mt = s.mission_time_s()
         per = -1.0 if s.period is None else float(s.period.index)
         return [

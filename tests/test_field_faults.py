@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -79,3 +80,72 @@ def test_px4_style_fixes_without_time_usec_fly(tmp_path: Path) -> None:
     assert s["fixes_rejected"] == 0 and s["fixes_repeated"] == 0
     assert s["fix_rate_hz"] == pytest.approx(10.0, abs=0.1)  # timed by the boot clock, 100 ms apart
     assert s["decisions"] >= 5 and s["waypoints_reached"] >= 5
+
+
+def out_frames(log: Path) -> list[tuple[int, object]]:
+    """(log time ns, parsed message) of every frame the controller sent."""
+    from tvpomdp_hil.mav.link import offline_link
+
+    link = offline_link()
+    out = []
+    for r in LogReader(log, topics=[topics.MAVLINK_OUT]).read_all():
+        out += [(r.log_time_ns, m) for m in link.feed(r.data)]
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_30s_gps_loss_is_rejected_held_at_speed_0_and_the_mission_goes_on(tmp_path: Path) -> None:
+    log = tmp_path / "gpsloss.mcap"
+    with SitlProcess(["--scenario", "usv-s2", "--lockstep", "--gps-bad", "30,30,4"]) as sitl:
+        s = fly(sitl, log, 100)
+    assert s["end_reason"].startswith("time limit"), s["end_reason"]
+    reasons = [r.data["reason"] for r in LogReader(log, topics=[topics.FIX_REJECTED]).read_all()]
+    assert len(reasons) == s["fixes_rejected"] and 280 <= len(reasons) <= 310  # 30 s at 10 Hz
+    assert set(reasons) == {"no 3D fix (fix_type 0)"}
+    evs = events(log)
+    kinds = [e["kind"] for e in evs]
+    assert kinds.count("gps_lost") == 1 and kinds.count("gps_restored") == 1
+    lost_ns = next(e["timestamp"] for e in evs if e["kind"] == "gps_lost")
+    back_ns = next(e["timestamp"] for e in evs if e["kind"] == "gps_restored")
+    lost_s, back_s = (lost_ns["sec"] + lost_ns["nsec"] / 1e9), (back_ns["sec"] + back_ns["nsec"] / 1e9)
+    assert 26.5 <= back_s - lost_s <= 27.5  # declared lost 3 s into the 30 s outage
+    # while lost every setpoint sent was speed 0; afterwards the mission's again
+    sp = [(t / 1e9, math.hypot(m.vx, m.vy)) for t, m in out_frames(log) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    during = [v for t, v in sp if lost_s + 0.05 < t < back_s - 0.05]
+    after = [v for t, v in sp if t > back_s + 0.5]
+    assert len(during) > 100 and max(during) == 0.0
+    assert after and max(after) > 0.5
+    # and the vehicle truly slowed down: from 5 s after the loss to the fixes' return (~22 s) it drifts
+    # (7.6 m measured at seed 0) instead of running on at ~2.5 m/s (~55 m)
+    truth = [(r.log_time_ns / 1e9, r.data["latitude"], r.data["longitude"])
+             for r in LogReader(log, topics=[topics.TRUTH_POSITION]).read_all()]
+    p0 = min(truth, key=lambda p: abs(p[0] - (lost_s + 5.0)))
+    p1 = min(truth, key=lambda p: abs(p[0] - back_s))
+    moved = math.hypot((p1[1] - p0[1]) * 111_320.0, (p1[2] - p0[2]) * 111_320.0 * math.cos(math.radians(p0[1])))
+    assert moved < 15.0, moved
+    # it kept making decisions after the loss and kept reaching waypoints
+    decided = [r.log_time_ns / 1e9 for r in LogReader(log, topics=[topics.DECISION]).read_all()]
+    assert sum(1 for t in decided if t > back_s) >= 3  # 40 s after the loss, 10 s steps
+    assert s["waypoints_reached"] >= 5
+    assert replay(log)["matches_logged_summary"] is True
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_autopilot_reboot_mid_mission_stops_commanding_and_ends_the_mission(tmp_path: Path) -> None:
+    log = tmp_path / "reboot.mcap"
+    with SitlProcess(["--scenario", "usv-s2", "--lockstep", "--reboot", "40,5"]) as sitl:
+        s = fly(sitl, log, 120)
+    assert "autopilot rebooted" in s["end_reason"], s["end_reason"]
+    evs = events(log)
+    kinds = [e["kind"] for e in evs]
+    assert "vehicle_rebooted" in kinds and "link_lost" in kinds and "pilot_took_over" not in kinds
+    assert "hold" not in kinds  # disarmed: nothing to hold, and it is not re-armed to do so
+    ts = next(e["timestamp"] for e in evs if e["kind"] == "vehicle_rebooted")
+    reboot_ns = ts["sec"] * 10**9 + ts["nsec"]
+    after = [m for t, m in out_frames(log) if t >= reboot_ns]
+    assert not [m for m in after if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert not [m for m in after if m.get_type() == "COMMAND_LONG" and m.command in (176, 400)]  # no mode, no arm
+    r = replay(log)
+    assert r["matches_logged_summary"] is True and r["end_reason"] == s["end_reason"]
