@@ -1,0 +1,239 @@
+"""Where a closed-loop run's time goes: py-spy over the controller and the SITL, and the MAVLink codec's cost.
+
+    .venv/bin/python bench/profile_loop.py run [--scenario usv-s2] [--out /tmp/prof] [-- extra demo args]
+    .venv/bin/python bench/profile_loop.py report RAW.txt
+    .venv/bin/python bench/profile_loop.py codec [--frames 20000]
+
+``run`` records ``tvpomdp-hil demo --scenario S`` (lockstep, its own SITL process) with ``py-spy record
+--subprocesses --idle --format raw`` at 100 Hz (py-spy must be installed: ``.venv/bin/pip install
+py-spy``), prints the demo's summary, the closed-loop speed-up (simulated s of the summary's
+``duration_s`` per wall s of the whole command, start-up included) and the ``report``. ``report``
+splits each process's main-thread samples into exclusive categories (first match from the top of
+:data:`CONTROLLER` / :data:`SITL`): waits (idle leaf frames), start-up, decision, estimator, logging,
+codec...; ``% of wall`` is the share of the thread's samples (with ``--idle`` every thread is sampled
+at every tick, so the main thread's samples are its wall time), ``% of busy`` the share of its non-wait
+samples. ``codec`` times pymavlink packing and parsing of the loop's frames with and without MAVLink 2
+signing (CPU thread time per frame). Figures only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+Rule = tuple[str, Callable[[str, str], bool]]
+
+IDLE_LEAVES = (
+    "Link._wait_readable",
+    "EpollSelector.select",
+    "select ",
+    "Condition.wait",
+    "Event.wait",
+    "sleep",
+)
+
+
+def _idle(leaf: str) -> bool:
+    return leaf.startswith(IDLE_LEAVES)
+
+
+CONTROLLER: list[Rule] = [
+    (
+        "wait: select on the link (the SITL's turn)",
+        lambda st, leaf: leaf.startswith(("Link._wait_readable", "select ")),
+    ),
+    ("wait: socket send (the kernel runs the SITL)", lambda st, leaf: leaf.startswith("mavtcp.write")),
+    ("start-up: waiting for the SITL to boot", lambda st, leaf: "SitlProcess.__enter__" in st),
+    ("wait: other", lambda st, leaf: _idle(leaf)),
+    ("start-up: imports", lambda st, leaf: "_find_and_load" in st),
+    ("decision (MissionBrain.decide)", lambda st, leaf: "MissionBrain.decide" in st),
+    ("log: MCAP writer", lambda st, leaf: "LogWriter" in st or "mcap/" in st),
+    (
+        "fix: estimator (MissionBrain.on_fix: KF, evidence, MPSE)",
+        lambda st, leaf: "MissionBrain.on_fix" in st,
+    ),
+    ("fix: geodesy (to_enu)", lambda st, leaf: "to_enu" in st or "pymap3d" in st),
+    ("MAVLink decode (parse_char, decode)", lambda st, leaf: "parse_char" in st or "MAVLink.decode" in st),
+    ("MAVLink encode (Link.send)", lambda st, leaf: "Link.send" in st or "_pack" in st),
+    ("loop: other (Vehicle.step bookkeeping, handlers)", lambda st, leaf: "MissionController._loop" in st),
+    (
+        "start-up: connect, arm, set-up",
+        lambda st, leaf: "run_mission" in st and "MissionController.run" not in st,
+    ),
+    (
+        "teardown (summary, SITL stop)",
+        lambda st, leaf: "SitlProcess.__exit__" in st or "MissionController.run" in st,
+    ),
+    ("other (cli)", lambda st, leaf: True),
+]
+
+SITL: list[Rule] = [
+    (
+        "wait: epoll (the controller's turn)",
+        lambda st, leaf: leaf.startswith(("EpollSelector.select", "select ")),
+    ),
+    ("wait: other", lambda st, leaf: _idle(leaf)),
+    ("start-up: imports", lambda st, leaf: "_find_and_load" in st),
+    ("socket send (TcpInEndpoint.flush)", lambda st, leaf: "TcpInEndpoint.flush" in st),
+    ("physics + autopilot (VehicleSim.tick)", lambda st, leaf: "VehicleSim.tick" in st),
+    (
+        "telemetry + MAVLink encode",
+        lambda st, leaf: "_streams" in st or "SitlServer.send" in st or "_pack" in st,
+    ),
+    ("MAVLink decode (Channel.parse)", lambda st, leaf: "Channel.parse" in st or "parse_char" in st),
+    ("handlers (TIMESYNC, setpoints, commands)", lambda st, leaf: "MessageHandlers" in st),
+    ("other", lambda st, leaf: True),
+]
+
+
+def categorise(raw: Path) -> dict[str, collections.Counter[str]]:
+    """Samples per category per process (``controller``, ``sitl``) of the main threads in a py-spy raw file."""
+    out: dict[str, collections.Counter[str]] = {
+        "controller": collections.Counter(),
+        "sitl": collections.Counter(),
+    }
+    for line in raw.read_text().splitlines():
+        stack, _, n = line.rpartition(" ")
+        if not n.isdigit():
+            continue
+        frames = stack.split(";")
+        top = max(i for i, f in enumerate(frames) if f.startswith("process "))
+        proc = "sitl" if "-m sitl" in frames[top] else "controller"
+        frames = frames[top + 1 :]
+        if not frames or "Thread._bootstrap" in frames[0]:
+            continue  # background threads (the SITL launcher's stdout reader)
+        st, leaf = ";".join(frames), frames[-1]
+        for name, match in CONTROLLER if proc == "controller" else SITL:
+            if match(st, leaf):
+                out[proc][name] += int(n)
+                break
+    return out
+
+
+def report(raw: Path, rate_hz: float = 100.0) -> None:
+    for proc, cats in categorise(raw).items():
+        total = sum(cats.values())
+        busy = sum(c for k, c in cats.items() if not k.startswith("wait"))
+        if not total:
+            continue
+        print(
+            f"{proc} main thread: {total / rate_hz:.2f} s wall, busy {busy / rate_hz:.2f} s ({100 * busy / total:.0f}%)"
+        )
+        for name, c in cats.most_common():
+            share = "" if name.startswith("wait") else f"{100 * c / max(busy, 1):5.1f}% of busy"
+            print(f"  {100 * c / total:5.1f}% of wall {share:>16s} {c / rate_hz:7.2f} s  {name}")
+
+
+def run(scenario: str, out: Path, extra: list[str]) -> None:
+    spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+    if not Path(spy).exists():
+        raise SystemExit("py-spy not found: .venv/bin/pip install py-spy")
+    cli = str(Path(sys.executable).parent / "tvpomdp-hil")
+    out.mkdir(parents=True, exist_ok=True)
+    raw = out / f"{scenario}.raw.txt"
+    cmd = [
+        spy,
+        "record",
+        "--subprocesses",
+        "--idle",
+        "--format",
+        "raw",
+        "-r",
+        "100",
+        "-o",
+        str(raw),
+        "--",
+        cli,
+        "demo",
+        "--scenario",
+        scenario,
+        "--no-progress",
+        "--json",
+        "--log",
+        str(out / f"{scenario}.mcap"),
+        *extra,
+    ]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    summary = next((json.loads(x) for x in proc.stdout.splitlines() if x.startswith("{")), None)
+    if summary is None:
+        raise SystemExit(f"demo failed:\n{proc.stdout}\n{proc.stderr}")
+    sim = float(summary["duration_s"])
+    load = os.getloadavg()[0]
+    print(
+        f"{scenario}: {sim:.1f} simulated s in {wall:.1f} wall s = {sim / wall:.1f}x real time "
+        f"(under py-spy, load {load:.1f} on {os.cpu_count()} CPUs); {summary['fixes']} fixes, "
+        f"{summary['decisions']} decisions; raw stacks {raw}"
+    )
+    report(raw)
+
+
+def codec(frames: int) -> None:
+    """CPU µs per frame to pack and to parse the loop's traffic, unsigned and signed (pymavlink)."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    def make(sign: bool) -> mav.MAVLink:
+        m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        m.robust_parsing = True
+        if sign:
+            m.signing.secret_key = bytes(range(32))
+            m.signing.sign_outgoing = True
+            m.signing.link_id = 1
+            m.signing.timestamp = 1
+        return m
+
+    msgs = [
+        lambda m: m.gps_raw_int_encode(1_000_000, 3, 401234567, -881234567, 2000, 120, 120, 250, 9000, 12),
+        lambda m: m.global_position_int_encode(1000, 401234567, -881234567, 2000, 1000, 25, 3, 0, 9000),
+        lambda m: m.timesync_encode(0, 123456789),
+        lambda m: m.set_position_target_local_ned_encode(
+            1000, 1, 1, 1, 0b0000_1100_1110_0111, 0, 0, 0, 2.5, 0.1, 0, 0, 0, 0, 0.3, 0
+        ),
+        lambda m: m.heartbeat_encode(6, 8, 0, 0, 0),
+    ]
+    print(f"{'':10s} {'pack µs/frame':>14s} {'parse µs/frame':>15s}  ({frames} frames, CPU thread time)")
+    for sign in (False, True):
+        tx, rx = make(sign), make(sign)
+        c0 = time.thread_time()
+        bufs = [bytes(msgs[i % len(msgs)](tx).pack(tx)) for i in range(frames)]
+        pack_us = (time.thread_time() - c0) / frames * 1e6
+        data = b"".join(bufs)
+        c0 = time.thread_time()
+        n = len(rx.parse_buffer(data) or [])
+        parse_us = (time.thread_time() - c0) / frames * 1e6
+        assert n == frames, (n, frames)
+        print(f"{'signed' if sign else 'unsigned':10s} {pack_us:14.1f} {parse_us:15.1f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="verb", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--scenario", default="usv-s2")
+    r.add_argument("--out", type=Path, default=Path("/tmp/tvpomdp-profile"))
+    r.add_argument("extra", nargs="*", help="more demo arguments (after --)")
+    rp = sub.add_parser("report")
+    rp.add_argument("raw", type=Path)
+    c = sub.add_parser("codec")
+    c.add_argument("--frames", type=int, default=20000)
+    args = ap.parse_args()
+    if args.verb == "run":
+        run(args.scenario, args.out, args.extra)
+    elif args.verb == "report":
+        report(args.raw)
+    else:
+        codec(args.frames)
+
+
+if __name__ == "__main__":
+    main()
