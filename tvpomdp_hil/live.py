@@ -10,6 +10,12 @@ and JSON schema (:mod:`~tvpomdp_hil.mcaplog.schemas`), so Foxglove's Map and Log
 The server is the ``foxglove-sdk`` package's (subprotocol ``foxglove.sdk.v1``), bound to 127.0.0.1
 only. A record is encoded only when a client is subscribed to its topic, so an idle view costs the
 loop a dictionary look-up per record.
+
+Why the SDK's typed messages (``foxglove.messages.LocationFix``, ``Log``) are not used, here or in
+the log: their schemas are protobuf (``get_schema().encoding == "protobuf"``), while the log's
+records are JSON that ``replay`` reads back as plain dicts, and ``/event`` carries ``kind`` and
+``data`` beyond ``foxglove.Log``'s fields, which a typed ``Log`` would drop. Foxglove's panels key on
+the schema *name*, which the JSON channels carry.
 """
 
 from __future__ import annotations
