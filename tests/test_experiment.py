@@ -16,13 +16,17 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tvpomdp_hil.errors import ConfigError
 from tvpomdp_hil.experiment import COLUMNS, METRIC_COLUMNS, PAPER
+from tvpomdp_hil.experiment.plots import trajectories_figure
 from tvpomdp_hil.experiment.report import format_cell, mean_ci
 from tvpomdp_hil.experiment.spec import choose_planners, plan_runs, select_scenarios
-from tvpomdp_hil.experiment.worker import execute
+from tvpomdp_hil.experiment.worker import _series_of, execute
+from tvpomdp_hil.replay import mission_path, replay_log
+from tvpomdp_hil.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = str(Path(sys.executable).parent / "tvpomdp-hil")
@@ -147,7 +151,16 @@ def test_results_have_one_row_per_run_and_every_column(sweep: tuple[Path, dict])
         assert tuple(r) == COLUMNS
         assert r["status"] == "ok" and r["error"] == "" and r["replay_matches"] is True, r
         assert r["attempts"] >= 1
-        assert 0.0 <= r["mae"] <= 1.0 and r["decisions"] >= 3 and r["fixes_rejected"] == 0
+        # a decision every step from t = 0 to the 90 s limit: USV step 10 s, rover 30 s
+        assert r["decisions"] == 1 + int(float(DURATION)) // (10 if r["vehicle"] == "usv" else 30), r
+        truth = np.array(replay_log(r["log"])[1].T_true, dtype=float)
+        assert len(truth) == r["decisions"] and not np.isnan(truth).any()
+        prior_mae = float(np.mean(np.abs(0.5 - truth)))  # an estimator stuck at its 0.5 prior
+        if r["vehicle"] == "usv":  # 9 updates: measured 0.16-0.17 against 0.436 for every planner
+            assert r["mae"] <= 0.5 * prior_mae, (r["run_id"], r["mae"], prior_mae)
+        # the rover's 3 updates in 90 s leave every estimator near its prior (T_t ~ 0.01 on rover-s3,
+        # MAE measured 0.44-0.55 against 0.486): no bound there that a stuck estimator would fail
+        assert r["fixes_rejected"] == 0
         assert r["end_reason"].startswith("time limit") and r["duration_limit_s"] == float(DURATION)
         assert r["wall_s"] > 0 and Path(r["log"]).is_file() and Path(r["log"]).parent == out / "logs"
         assert r["waypoints_total"] == (150 if r["vehicle"] == "usv" else 29)
@@ -182,6 +195,33 @@ def test_plots_per_scenario_and_per_planner(sweep: tuple[Path, dict]) -> None:
         for p in PLANNERS:
             assert (plots / "runs" / f"{sc}-{p}-seed0.png").is_file()
     assert len(summary["plots"]) == 2 * (2 + len(PLANNERS))
+
+
+@pytest.mark.slow
+def test_trajectory_figure_marks_each_planners_missed_waypoints(sweep: tuple[Path, dict]) -> None:
+    out, _ = sweep
+    rows = [{**r, "series": _series_of(r["log"])[0]} for r in runs_of(out) if r["seed"] == 0]  # as the sweep drew them
+    for sc in ("usv-s2", "rover-s3"):
+        ok = {p: sorted((r for r in rows if r["scenario"] == sc and r["planner"] == p), key=lambda r: r["seed"])
+              for p in PLANNERS}
+        mission = load_scenario(sc).mission
+        fig = trajectories_figure(mission, sc, ok)
+        frame, plan = ({ax.get_gid(): ax for ax in fig.axes}[g] for g in ("track-frame", "plan"))
+        path = mission_path(mission)
+        goal = len(path) - 2
+        for p, rs in ok.items():
+            missed = [i for i in rs[0]["series"]["missed"] if i < goal]
+            reached = [i for i in rs[0]["series"]["reached"] if i < goal]
+            assert len(reached) == rs[0]["waypoints_reached"]
+            assert not set(missed) & set(reached)
+            for ax in (frame, plan):
+                marks = [ln for ln in ax.get_lines() if ln.get_gid() == f"missed:{p}"]
+                assert len(marks) == 1 and len(marks[0].get_xydata()) == len(missed), (sc, p)
+                tracks = [ln for ln in ax.get_lines() if ln.get_gid() == f"track:{p}"]
+                assert len(tracks) == 1 and len(tracks[0].get_xydata()) == len(rs[0]["series"]["truth_xy"])
+            np.testing.assert_allclose(np.asarray([ln for ln in plan.get_lines()
+                                                   if ln.get_gid() == f"missed:{p}"][0].get_xydata()).reshape(-1, 2),
+                                       path[1:][missed].reshape(-1, 2))
 
 
 @pytest.mark.slow

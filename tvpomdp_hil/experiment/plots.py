@@ -2,7 +2,8 @@
 
 Per scenario: ``<scenario>-estimate.png`` (the paper's Fig. 5 kind: ``T̂_t`` against ``T_t``, per
 planner the mean over seeds with a ±1 s.d. band) and ``<scenario>-trajectories.png`` (Fig. 3/4
-kind: each planner's true track for the first seed that completed, over the mission). Per
+kind: each planner's true track for the first seed that completed, in the desired track's frame and
+in plan view, with the waypoints it missed). Per
 (scenario, planner), that seed's run is also drawn by :func:`~tvpomdp_hil.replay.plot_replay`
 as ``runs/<run_id>.png``.
 """
@@ -14,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from ..replay import ReplaySeries, draw_mission, plot_replay
+from ..missions import Mission
+from ..replay import ReplaySeries, draw_mission, draw_track_frame, mission_path, plot_replay
 from ..scenarios import load_scenario
 from .spec import PLANNER_LABELS
 
@@ -38,6 +40,47 @@ def _on_grid(runs: list[ReplaySeries]) -> tuple[np.ndarray, np.ndarray]:
         y[grid > (t[-1] if t.size else -np.inf) + 1e-9] = np.nan
         vals.append(y)
     return grid, np.array(vals)
+
+
+def trajectories_figure(mission: Mission, scenario: str, ok: dict[str, list[dict[str, Any]]]) -> Any:
+    """Each planner's true track (its first completed seed): top, in the desired track's along/cross-track
+    frame with that planner's missed waypoints as crosses in its colour; bottom, the plan view at equal
+    scale. Axes ``gid``: ``track-frame``, ``plan``; per planner the track's ``gid`` is ``track:<planner>``
+    and its missed marks' ``missed:<planner>``."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12, 9), dpi=110, layout="constrained")
+    ax_frame, ax_plan = fig.subplots(2, 1, height_ratios=[1.0, 1.0])
+    ax_frame.set_gid("track-frame")
+    ax_plan.set_gid("plan")
+    draw_mission(ax_plan, mission)
+    path = mission_path(mission)
+    tracks = []
+    for p, rs in ok.items():
+        s = _series(rs[0])
+        xy = np.array(s.truth_xy or s.track_xy, dtype=float).reshape(-1, 2)
+        label = (f"{PLANNER_LABELS.get(p, p)} (seed {rs[0]['seed']}: {rs[0].get('waypoints_reached')} wp, "
+                 f"{len([i for i in s.missed if i < len(path) - 2])} missed, cost {rs[0].get('cost')})")
+        style = {"color": COLORS.get(p), "lw": 1.2, "gid": f"track:{p}", "label": label}
+        tracks.append((xy, style))
+        if xy.size:
+            ax_plan.plot(xy[:, 0], xy[:, 1], **style)
+    draw_track_frame(ax_frame, mission, tracks)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])[1:]
+    for p, rs in ok.items():
+        missed = [i for i in _series(rs[0]).missed if i < len(path) - 2]
+        ax_frame.plot(along[missed], np.zeros(len(missed)), "x", color=COLORS.get(p), ms=8, mew=2, zorder=4,
+                      gid=f"missed:{p}")
+        ax_plan.plot(path[1:][missed, 0], path[1:][missed, 1], "x", color=COLORS.get(p), ms=8, mew=2, zorder=4,
+                     gid=f"missed:{p}")
+    ax_frame.legend(loc="upper left", fontsize=8)
+    ax_plan.set_xlabel("east (m)")
+    ax_plan.set_ylabel("north (m)")
+    ax_plan.set_aspect("equal", adjustable="datalim")
+    ax_plan.grid(True, lw=0.3, alpha=0.6)
+    ax_plan.set_title("plan view (equal scale)", fontsize=10)
+    fig.suptitle(f"{scenario}: true tracks (crosses: waypoints missed)")
+    return fig
 
 
 def plot_scenario(rows: list[dict[str, Any]], scenario: str, source: str, planners: list[str], out_dir: Path) -> list[Path]:
@@ -78,24 +121,9 @@ def plot_scenario(rows: list[dict[str, Any]], scenario: str, source: str, planne
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(9, 6))
-    draw_mission(ax, mission)
-    for p, rs in ok.items():
-        s = _series(rs[0])
-        xy = np.array(s.truth_xy or s.track_xy, dtype=float).reshape(-1, 2)
-        if xy.size:
-            ax.plot(xy[:, 0], xy[:, 1], "-", color=COLORS.get(p), lw=1.2,
-                    label=f"{PLANNER_LABELS.get(p, p)} (seed {rs[0]['seed']}: {rs[0].get('waypoints_reached')} wp, "
-                          f"cost {rs[0].get('cost')})")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(f"{scenario}: true tracks")
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
+    fig = trajectories_figure(mission, scenario, ok)
     written.append(out_dir / f"{scenario}-trajectories.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    fig.savefig(written[-1])
 
     for rs in ok.values():
         r = rs[0]
