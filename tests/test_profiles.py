@@ -75,3 +75,30 @@ def test_scenarios_load_with_missions() -> None:
     assert not rover.mission.in_safe([[150.0, 100.0]])[0]
     with pytest.raises(ConfigError, match="unknown scenario"):
         load_scenario("usv-s9")
+
+
+def test_bundled_profiles_and_scenarios_are_package_data() -> None:
+    """They are read from inside the installed package, not from next to a source checkout."""
+    import tvpomdp_hil
+    from tvpomdp_hil.profiles import VEHICLES_DIR, vehicle_names
+    from tvpomdp_hil.scenarios import SCENARIOS_DIR, scenario_names
+
+    package = Path(tvpomdp_hil.__file__).resolve().parent
+    for d in (VEHICLES_DIR, SCENARIOS_DIR):
+        assert Path(str(d)).resolve().is_relative_to(package)
+    assert vehicle_names() == ["turtlebot", "usv"]
+    assert scenario_names() == ["rover-s1", "rover-s2", "rover-s3", "usv-s1", "usv-s2"]
+    assert Path(load_profile("usv").source).resolve().is_relative_to(package)
+
+
+def test_names_load_from_any_directory_and_user_paths_still_load(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    mine = tmp_path / "my-boat.toml"
+    mine.write_text(USV_TOML.replace('name = "usv"', 'name = "my-boat"'))
+    monkeypatch.chdir(tmp_path)
+    assert load_profile("usv").name == "usv" and load_scenario("rover-s3").name == "rover-s3"
+    assert load_profile("my-boat.toml").name == "my-boat"
+    assert load_profile(mine).source == str(mine)
+    with pytest.raises(ConfigError, match=r"unknown vehicle '\.\./usv' \(known: turtlebot, usv\)"):
+        load_profile("../usv")
+    with pytest.raises(ConfigError, match="unknown scenario 'usv-s9'"):
+        load_scenario("usv-s9")
