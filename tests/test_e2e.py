@@ -180,7 +180,9 @@ def test_link_cut_for_5_s_is_detected_and_commanding_resumes(tmp_path: Path, sta
     assert kinds.index("link_restored") > kinds.index("link_lost")
     assert "commanding_resumed" in kinds[kinds.index("link_lost"):]
     assert s["end_reason"].startswith("time limit")
-    assert s["decisions"] >= 5
+    # lockstep: every 10 s decision from 0 to 60 s is taken; exactly the 5 s of 10 Hz fixes are lost
+    assert s["decisions"] == 7 and s["fixes"] == 10 * 60 + 1 - 10 * 5, s
+    assert s["waypoints_reached"] >= 10, s  # measured 12: the boat kept going after the outage
 
 
 def test_mode_changed_under_it_stops_commanding(tmp_path: Path, start_sitl, run_controller,
@@ -208,9 +210,9 @@ def test_bad_fixes_from_the_sitl_are_rejected_and_counted(tmp_path: Path, start_
     s = summary_of(run_controller(sitl, "--duration", "40", log=log))
     rejected = LogReader(log, topics=[topics.FIX_REJECTED]).read_all()
     reasons = {r.data["reason"] for r in rejected}
-    assert s["fixes_rejected"] == len(rejected) > 0
+    assert s["fixes_rejected"] == len(rejected) == 20  # 2 s of bad fixes at 10 Hz, each one rejected
     assert any(expected in r for r in reasons), reasons
-    assert s["fixes"] + s["fixes_rejected"] >= 400
+    assert s["fixes"] + s["fixes_rejected"] == 10 * 40 + 1  # every fix of the 40 s counted once
 
 
 def test_sigterm_stops_cleanly_in_hold_with_a_closed_log(tmp_path: Path, start_sitl, run_controller,
