@@ -23,6 +23,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -210,38 +211,41 @@ def test_at_most_the_last_second_is_lost(kill_runs: list[KillRun]) -> None:
 
 
 @pytest.mark.timeout(120)
-def test_log_killed_during_setup_replays(tmp_path: Path) -> None:
+def test_log_killed_during_setup_replays(tmp_path: Path, start_sitl: Callable[[list[str]], SitlProcess]) -> None:
     """Killed while waiting for a GPS fix (the SITL has none): the log exists, replay must open it."""
     log = tmp_path / "setup.mcap"
-    with SitlProcess(["--scenario", "usv-s2", "--speedup", "1", "--param", "SIM_GPS1_ENABLE=0",
-                      "--max-wall-s", "60"]) as sitl:
-        p = subprocess.Popen([CLI, "run", "--connect", sitl.tcp_url, "--scenario", "usv-s2", "--yes", "--json",
-                              "--log", str(log)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            deadline = time.monotonic() + 30
-            while not log.exists() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            time.sleep(1.5)  # heartbeat seen, waiting (60 s) for a 3D fix that never comes
-            assert p.poll() is None
+    sitl = start_sitl(["--scenario", "usv-s2", "--speedup", "1", "--param", "SIM_GPS1_ENABLE=0",
+                       "--max-wall-s", "60"])
+    p = subprocess.Popen([CLI, "run", "--connect", sitl.tcp_url, "--scenario", "usv-s2", "--yes", "--json",
+                          "--log", str(log)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while not log.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(1.5)  # heartbeat seen, waiting (60 s) for a 3D fix that never comes
+        assert p.poll() is None
+        p.kill()
+        p.wait(10)
+    finally:
+        if p.poll() is None:
             p.kill()
             p.wait(10)
-        finally:
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
-    assert LogReader(log).read_all() is not None  # the file itself reads (truncated)
+    reader = LogReader(log)
+    reader.read_all()  # the file itself reads, without a footer
+    assert reader.truncated is True and "run" in reader.metadata
     out = subprocess.run([CLI, "replay", str(log), "--json"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["truncated"] is True
 
 
 @pytest.mark.timeout(120)
-def test_log_of_a_run_that_failed_setup_replays(tmp_path: Path) -> None:
+def test_log_of_a_run_that_failed_setup_replays(tmp_path: Path,
+                                                start_sitl: Callable[[list[str]], SitlProcess]) -> None:
     """No GPS at all: the run gives up after 60 vehicle-s (exit 2, log closed); replay must still open its log."""
     log = tmp_path / "nogps.mcap"
-    with SitlProcess(["--scenario", "usv-s2", "--lockstep", "--param", "SIM_GPS1_ENABLE=0", "--max-wall-s", "90"]) as sitl:
-        run = subprocess.run([CLI, "run", "--connect", sitl.tcp_url, "--scenario", "usv-s2", "--lockstep", "--yes",
-                              "--json", "--log", str(log)], capture_output=True, text=True, timeout=90, cwd=ROOT)
+    sitl = start_sitl(["--scenario", "usv-s2", "--lockstep", "--param", "SIM_GPS1_ENABLE=0", "--max-wall-s", "90"])
+    run = subprocess.run([CLI, "run", "--connect", sitl.tcp_url, "--scenario", "usv-s2", "--lockstep", "--yes",
+                          "--json", "--log", str(log)], capture_output=True, text=True, timeout=90, cwd=ROOT)
     assert run.returncode == 2 and "GPS fix" in run.stderr, run.stderr
     out = subprocess.run([CLI, "replay", str(log), "--json"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert out.returncode == 0, out.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -89,40 +90,41 @@ def test_lockstep_same_seed_identical_run() -> None:
 
 
 @pytest.mark.timeout(60)
-def test_lockstep_clock_survives_total_link_loss() -> None:
+def test_lockstep_clock_survives_total_link_loss(start_sitl: Callable[[list[str]], SitlProcess]) -> None:
     """The lockstep TIMESYNC pair bypasses fault injection: with 100 % loss both ways the clock still
     steps, and nothing else gets through."""
     args = ["--vehicle", "turtlebot", "--lockstep", "--loss-out", "100", "--loss-in", "100", "--max-wall-s", "30"]
-    with SitlProcess(args) as s:
-        c = LockstepClient(s.tcp_url)
-        try:
-            rec: list[tuple] = []
-            for i in range(30):
-                assert c.step(rec) == (i + 1) * 100_000_000
-            assert [r[1] for r in rec] == ["HEARTBEAT"]  # only the hello on the first packet
-        finally:
-            c.m.close()
+    s = start_sitl(args)
+    c = LockstepClient(s.tcp_url)
+    try:
+        rec: list[tuple] = []
+        for i in range(30):
+            assert c.step(rec) == (i + 1) * 100_000_000
+        assert [r[1] for r in rec] == ["HEARTBEAT"]  # only the hello on the first packet
+    finally:
+        c.m.close()
 
 
 @pytest.mark.timeout(60)
-def test_lockstep_latency_and_duplication_are_in_simulated_time() -> None:
+def test_lockstep_latency_and_duplication_are_in_simulated_time(
+        start_sitl: Callable[[list[str]], SitlProcess]) -> None:
     """--latency-ms 300 delays a command 3 frames on its way in and its ACK 3 frames on its way out;
     --dup 100 sends every frame twice (pymavlink shows both: it does not drop repeated sequence numbers)."""
-    with SitlProcess(["--vehicle", "turtlebot", "--lockstep", "--latency-ms", "300", "--dup", "100",
-                      "--max-wall-s", "30"]) as s:
-        c = LockstepClient(s.tcp_url)
-        try:
-            rec: list[tuple] = []
-            for _ in range(30):
-                c.step(rec)
-            c.m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
-            acks_at = []
-            for _ in range(10):
-                got: list[tuple] = []
-                c.step(got, types=("COMMAND_ACK",))
-                acks_at += [c.frame for _ in got]
-            hb = [r for r in rec if r[1] == "HEARTBEAT"]
-            assert len(hb) >= 4 and len(hb) % 2 == 1  # the hello, then every heartbeat twice
-            assert acks_at == [36, 36], acks_at
-        finally:
-            c.m.close()
+    s = start_sitl(["--vehicle", "turtlebot", "--lockstep", "--latency-ms", "300", "--dup", "100",
+                    "--max-wall-s", "30"])
+    c = LockstepClient(s.tcp_url)
+    try:
+        rec: list[tuple] = []
+        for _ in range(30):
+            c.step(rec)
+        c.m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+        acks_at = []
+        for _ in range(10):
+            got: list[tuple] = []
+            c.step(got, types=("COMMAND_ACK",))
+            acks_at += [c.frame for _ in got]
+        hb = [r for r in rec if r[1] == "HEARTBEAT"]
+        assert len(hb) >= 4 and len(hb) % 2 == 1  # the hello, then every heartbeat twice
+        assert acks_at == [36, 36], acks_at
+    finally:
+        c.m.close()

@@ -4,6 +4,7 @@ it must discover the vehicle as an ArduPilot rover, stream its position and arm 
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 
 import pytest
 
@@ -49,8 +50,8 @@ async def _session(url: str) -> dict:
 
 
 @pytest.mark.timeout(90)
-def test_mavsdk_connects_reads_position_and_arms() -> None:
-    with SitlProcess(["--vehicle", "turtlebot", "--scenario", "rover-s1", "--speedup", "2"]) as sitl:
-        res = asyncio.run(_session(f"tcpout://127.0.0.1:{sitl.port}"))
+def test_mavsdk_connects_reads_position_and_arms(start_sitl: Callable[[list[str]], SitlProcess]) -> None:
+    sitl = start_sitl(["--vehicle", "turtlebot", "--scenario", "rover-s1", "--speedup", "2"])
+    res = asyncio.run(_session(f"tcpout://127.0.0.1:{sitl.port}"))
     assert res["armed"] is True
     assert abs(res["lat"] - 40.11) < 1e-3 and abs(res["lon"] + 88.227) < 1e-3

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import os
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -37,25 +38,25 @@ def _ack(m: mavutil.mavfile, cmd: int, timeout: float = 1.5) -> object | None:
 
 
 @pytest.mark.timeout(60)
-def test_signed_link_drops_unsigned_input_except_on_serial0(tmp_path) -> None:
+def test_signed_link_drops_unsigned_input_except_on_serial0(start_sitl: Callable[[list[str]], SitlProcess]) -> None:
     args = ["--vehicle", "turtlebot", "--speedup", "5", "--signing-key", "passphrase:tvpomdp",
             "--link", "tcpin:127.0.0.1:0", "--link", "tcpin:127.0.0.1:0", "--max-wall-s", "40"]
-    with SitlProcess(args) as s:
-        serial0 = "tcp:" + s.links[0].split(":", 1)[1]
-        serial1 = "tcp:" + s.links[1].split(":", 1)[1]
-        signed = _client(serial1, KEY)
-        unsigned1 = _client(serial1, None)
-        unsigned0 = _client(serial0, None)
-        try:
-            hb = signed.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
-            assert hb is not None and hb._signed  # everything the vehicle sends is signed
-            assert signed.mav.signing.goodsig_count > 0
-            assert _ack(signed, 31999) is not None  # a signed command is answered
-            assert _ack(unsigned1, 31998) is None  # unsigned on SERIAL1: dropped, no ACK
-            assert _ack(unsigned0, 31997) is not None  # unsigned on SERIAL0: accepted
-        finally:
-            for c in (signed, unsigned1, unsigned0):
-                c.close()
+    s = start_sitl(args)
+    serial0 = "tcp:" + s.links[0].split(":", 1)[1]
+    serial1 = "tcp:" + s.links[1].split(":", 1)[1]
+    signed = _client(serial1, KEY)
+    unsigned1 = _client(serial1, None)
+    unsigned0 = _client(serial0, None)
+    try:
+        hb = signed.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert hb is not None and hb._signed  # everything the vehicle sends is signed
+        assert signed.mav.signing.goodsig_count > 0
+        assert _ack(signed, 31999) is not None  # a signed command is answered
+        assert _ack(unsigned1, 31998) is None  # unsigned on SERIAL1: dropped, no ACK
+        assert _ack(unsigned0, 31997) is not None  # unsigned on SERIAL0: accepted
+    finally:
+        for c in (signed, unsigned1, unsigned0):
+            c.close()
 
 
 def test_key_rules(tmp_path) -> None:
@@ -70,22 +71,22 @@ def test_key_rules(tmp_path) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_setup_signing_at_run_time_and_refused_when_armed() -> None:
+def test_setup_signing_at_run_time_and_refused_when_armed(start_sitl: Callable[[list[str]], SitlProcess]) -> None:
     args = ["--vehicle", "turtlebot", "--speedup", "5", "--link", "tcpin:127.0.0.1:0", "--link", "tcpin:127.0.0.1:0",
             "--max-wall-s", "40"]
-    with SitlProcess(args) as s:
-        serial1 = "tcp:" + s.links[1].split(":", 1)[1]
-        plain = _client(serial1, None)
-        try:
-            assert _ack(plain, 31990) is not None
-            ts = int((time.time() - 1420070400) * 1e5)
-            plain.mav.setup_signing_send(1, 1, list(KEY), ts)
-            assert _ack(plain, 31991) is None  # from now on unsigned input on SERIAL1 is dropped
-            plain.setup_signing(KEY, sign_outgoing=True)
-            assert _ack(plain, 31992) is not None
-            plain.mav.setup_signing_send(1, 1, [0] * 32, 0)  # all zero: off again
-            plain.disable_signing()
-            time.sleep(0.2)
-            assert _ack(plain, 31993) is not None
-        finally:
-            plain.close()
+    s = start_sitl(args)
+    serial1 = "tcp:" + s.links[1].split(":", 1)[1]
+    plain = _client(serial1, None)
+    try:
+        assert _ack(plain, 31990) is not None
+        ts = int((time.time() - 1420070400) * 1e5)
+        plain.mav.setup_signing_send(1, 1, list(KEY), ts)
+        assert _ack(plain, 31991) is None  # from now on unsigned input on SERIAL1 is dropped
+        plain.setup_signing(KEY, sign_outgoing=True)
+        assert _ack(plain, 31992) is not None
+        plain.mav.setup_signing_send(1, 1, [0] * 32, 0)  # all zero: off again
+        plain.disable_signing()
+        time.sleep(0.2)
+        assert _ack(plain, 31993) is not None
+    finally:
+        plain.close()
