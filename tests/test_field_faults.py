@@ -6,7 +6,8 @@
   lasts, mission setpoints again once fixes return;
 - the autopilot reboots mid-mission: commanding stops, the end reason says so, the vehicle is left
   disarmed (never re-armed or put back in GUIDED), the log replays;
-- a 57600 baud telemetry radio between them (``tvpomdp-hil proxy --bandwidth``).
+- a 57600 baud telemetry radio between them (``tvpomdp-hil proxy --bandwidth``): the requested
+  telemetry fits, nothing is dropped and the mission is flown.
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ CLI = str(Path(sys.executable).parent / "tvpomdp-hil")
 
 
 def fly(sitl: SitlProcess, log: Path, duration_s: float, *extra: str, connect: str | None = None,
-        timeout_s: float = 240.0) -> dict:
-    """``tvpomdp-hil run`` (lockstep) against ``sitl`` until it ends; its JSON summary."""
+        lockstep: bool = True, timeout_s: float = 240.0) -> dict:
+    """``tvpomdp-hil run`` (lockstep unless told) against ``sitl`` until it ends; its JSON summary."""
     p = subprocess.Popen(
-        [CLI, "run", "--connect", connect or sitl.tcp_url, "--scenario", "usv-s2", "--lockstep", "--yes", "--json",
-         "--log", str(log), "--duration", f"{duration_s:g}", *extra],
+        [CLI, "run", "--connect", connect or sitl.tcp_url, "--scenario", "usv-s2", *(["--lockstep"] if lockstep else []),
+         "--yes", "--json", "--log", str(log), "--duration", f"{duration_s:g}", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
     try:
@@ -149,3 +150,26 @@ def test_autopilot_reboot_mid_mission_stops_commanding_and_ends_the_mission(tmp_
     assert not [m for m in after if m.get_type() == "COMMAND_LONG" and m.command in (176, 400)]  # no mode, no arm
     r = replay(log)
     assert r["matches_logged_summary"] is True and r["end_reason"] == s["end_reason"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_57600_baud_radio(tmp_path: Path) -> None:
+    """Real time (a radio's rate is per wall second): SITL ⇄ proxy --bandwidth 57600 ⇄ controller."""
+    from tvpomdp_hil.proxy.testing import ProxyProcess
+
+    log = tmp_path / "radio.mcap"
+    with (SitlProcess(["--scenario", "usv-s2", "--speedup", "1", "--max-wall-s", "200",
+                       "--link", "udpin:127.0.0.1:0"]) as sitl,
+          ProxyProcess(sitl.url("udpin"), ["--bandwidth", "57600"]) as px):
+        s = fly(sitl, log, 45, connect=f"udpout:127.0.0.1:{px.port}", lockstep=False)
+        stats = px.stop()
+    down, up = stats["down"], stats["up"]
+    # it fits: the telemetry the controller asks for (GPS 10 Hz, SIMSTATE 10 Hz, GLOBAL_POSITION_INT
+    # 5 Hz, the 1 Hz default set) is ~2.2 kB/s of the radio's 5.76 kB/s (measured: 106.8 kB in ~49 s,
+    # largest queue 1035 B, the 1 Hz burst), so nothing is dropped and the mission flies
+    assert down["radio_dropped"] == 0 and up["radio_dropped"] == 0
+    assert down["bytes_in"] / stats["elapsed_s"] < 0.6 * 57600 / 10
+    assert down["radio_delay_ms_total"] > 0 and down["radio_queue_max_bytes"] > 500  # the radio did queue
+    assert s["end_reason"].startswith("time limit"), s["end_reason"]
+    assert s["fixes_rejected"] == 0 and s["decisions"] >= 4 and s["waypoints_reached"] >= 5

@@ -193,6 +193,31 @@ def test_same_seed_same_fault_pattern_pure() -> None:
     assert a != c
 
 
+def test_radio_serialises_at_the_baud_rate_and_drops_what_does_not_fit() -> None:
+    cfg = build_config(bandwidth="57600", radio_buffer="2048")
+    assert cfg.up.bandwidth_bps == cfg.down.bandwidth_bps == 57600
+    ch = new_channels(cfg, 0)["down"]
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = Framer().push(b"".join(bytes(numbered(i).pack(mav)) for i in range(200)))
+    size = len(frames[0].data)
+    out = [r for u in frames for r in ch.on_unit(u, 0.0, 0.0)]  # a burst at t = 0
+    fit = 2048 // size
+    assert len(out) == fit and ch.stats.radio_dropped == 200 - fit  # the buffer holds `fit` frames
+    byte_s = 10 / 57600  # 8N1: 10 bits on the wire per byte
+    assert [r.time_s for r in out] == pytest.approx([(k + 1) * size * byte_s for k in range(fit)])
+    st = ch.stats
+    assert st.frames_in == st.dropped + st.outage_dropped + st.radio_dropped + st.passed
+    # once the air has carried the burst, frames fit again and leave after their own air time
+    t = out[-1].time_s + 0.001
+    later = ch.on_unit(frames[0], t, t)
+    assert len(later) == 1 and later[0].time_s == pytest.approx(t + size * byte_s)
+    for bad in ("100", "-1", "fast"):
+        with pytest.raises(ConfigError, match="--bandwidth"):
+            build_config(bandwidth=bad)
+    with pytest.raises(ConfigError, match="--radio-buffer"):
+        build_config(bandwidth="57600", radio_buffer="10")
+
+
 # ------------------------------------------------------------------ real processes over loopback
 def test_loss_per_direction_within_binomial_bound(tmp_path: Path, receiver: Link) -> None:
     n = 2000

@@ -42,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="drop everything in this window, seconds (repeatable)")
     f.add_argument("--outage-from", choices=("start", "first-frame"), default="start",
                    help="outage clock origin: proxy start (default) or the first frame seen")
+    f.add_argument("--bandwidth", metavar="BPS",
+                   help="telemetry radio air rate in bits/s (e.g. 57600): bounded buffer, drops what does not fit")
+    f.add_argument("--radio-buffer", metavar="BYTES", help="the radio's transmit buffer in bytes (default 2048)")
     f.add_argument("--reorder-hold-ms", type=float, default=500.0, metavar="MS",
                    help="longest a reordered frame waits for a successor (default 500)")
     r = p.add_argument_group("run")
@@ -56,7 +59,8 @@ def options_from_args(args: argparse.Namespace) -> ProxyOptions:
     from tvpomdp_hil.proxy import ProxyOptions, build_config
 
     faults = build_config(loss=args.loss, latency=args.latency, duplicate=args.duplicate, reorder=args.reorder,
-                          corrupt=args.corrupt, outages=args.outage)
+                          corrupt=args.corrupt, outages=args.outage, bandwidth=args.bandwidth,
+                          radio_buffer=args.radio_buffer)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration: must be a positive number of seconds, got {args.duration}")
     if args.stats_json is not None and not Path(args.stats_json).resolve().parent.is_dir():

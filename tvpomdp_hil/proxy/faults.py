@@ -3,8 +3,14 @@
 Pure: no sockets and no clock reads; time (seconds) and random streams are arguments, so the same
 seed and the same input sequence give the same fault pattern, frame for frame.
 
-Per frame, in this order: outage window → loss → duplicate → per-copy bit corruption → latency
-(± uniform jitter) → reorder. Delivery per direction stays first-in first-out under jitter (like a
+Per frame, in this order: outage window → loss → telemetry radio → duplicate → per-copy bit
+corruption → latency (± uniform jitter) → reorder. The radio (``bandwidth_bps`` > 0) is a SiK-like
+serial modem: the frame enters a transmit buffer of ``radio_buffer_bytes``, a frame that does not
+fit in what is still queued is dropped (counted in ``radio_dropped``), and the air carries
+``bandwidth_bps / 10`` bytes per second (8N1 serial framing: 10 bits a byte), so a frame leaves
+``bytes·10/baud`` seconds after the one before it finished; latency is added after the air. Each
+direction gets the whole rate (a real SiK pair shares its air rate between the two directions by
+time slots, so this is the optimistic side), and a duplicate copy takes no extra air time. Delivery per direction stays first-in first-out under jitter (like a
 radio modem's queue); only ``reorder`` changes the order: a chosen frame is held back and sent
 right after the next frame of the same direction (it is counted as reordered when that happens;
 a held frame with no successor within ``reorder_hold_s`` goes out in order, counted in
@@ -51,6 +57,10 @@ class DirectionFaults:
     latency_ms: float = 0.0
     jitter_ms: float = 0.0
     outages: tuple[Outage, ...] = ()
+    bandwidth_bps: float = 0.0
+    """Air rate of a telemetry radio in bits/s (0: no radio); see the module docstring."""
+    radio_buffer_bytes: int = 2048
+    """The radio's transmit buffer (bytes). 2048 is this model's default, not a measured SiK figure."""
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -126,6 +136,21 @@ def parse_per_direction(flag: str, text: str, parse: Callable[[str, str], T]) ->
     return out
 
 
+def parse_bandwidth(flag: str, text: str) -> float:
+    """Air rate in bits/s, e.g. 57600 (0 turns the radio off)."""
+    bps = _number(flag, text)
+    if bps < 0 or (0 < bps < 300):
+        raise ConfigError(f"{flag}: bits/s must be 0 (off) or >= 300, got {text!r}")
+    return bps
+
+
+def parse_buffer(flag: str, text: str) -> int:
+    n = _number(flag, text)
+    if n != int(n) or not 280 <= n <= 1_000_000:  # at least one MAVLink 2 frame (280 bytes, signed)
+        raise ConfigError(f"{flag}: a whole number of bytes in 280..1000000, got {text!r}")
+    return int(n)
+
+
 def build_config(
     *,
     loss: str | None = None,
@@ -134,6 +159,8 @@ def build_config(
     reorder: str | None = None,
     corrupt: str | None = None,
     outages: list[str] | None = None,
+    bandwidth: str | None = None,
+    radio_buffer: str | None = None,
 ) -> FaultConfig:
     """Turn the proxy's flag strings into a :class:`FaultConfig`; errors name the flag."""
     fields: dict[str, dict[str, Any]] = {d: {} for d in DIRECTIONS}
@@ -150,6 +177,8 @@ def build_config(
     put("--reorder", reorder, parse_probability, "reorder")
     put("--corrupt", corrupt, parse_probability, "corrupt_ber")
     put("--latency", latency, parse_latency, "latency_ms", "jitter_ms")
+    put("--bandwidth", bandwidth, parse_bandwidth, "bandwidth_bps")
+    put("--radio-buffer", radio_buffer, parse_buffer, "radio_buffer_bytes")
     windows: dict[str, list[Outage]] = {d: [] for d in DIRECTIONS}
     for text in outages or []:
         for d, o in parse_per_direction("--outage", text, parse_outage).items():
@@ -161,7 +190,8 @@ def build_config(
 # ------------------------------------------------------------------ counting
 @dataclass(slots=True)
 class DirectionStats:
-    """What one direction did. Identity: ``frames_in = dropped + outage_dropped + passed`` and
+    """What one direction did. Identity: ``frames_in = dropped + outage_dropped + radio_dropped +
+    passed`` and
     ``passed + duplicated = frames_out + unsent + pending``, where ``unsent = no_peer_dropped +
     send_errors`` (all counted in frames)."""
 
@@ -172,6 +202,12 @@ class DirectionStats:
     """Frames that survived outage and loss (each counted once)."""
     dropped: int = 0
     outage_dropped: int = 0
+    radio_dropped: int = 0
+    """Frames that did not fit in the radio's transmit buffer."""
+    radio_delay_ms_total: float = 0.0
+    """Time frames waited in the radio's buffer and on the air (ms, summed)."""
+    radio_queue_max_bytes: int = 0
+    """The most the radio's buffer held (bytes, the arriving frame included)."""
     duplicated: int = 0
     reordered: int = 0
     reorder_expired: int = 0
@@ -233,6 +269,7 @@ class FaultChannel:
         self._held: list[Release] = []
         self._held_since_s = 0.0
         self._frame_no = 0
+        self._air_free_s = -math.inf  # when the radio finishes sending what it holds
 
     def in_outage(self, outage_t_s: float | None) -> bool:
         return outage_t_s is not None and any(o.covers(outage_t_s) for o in self.faults.outages)
@@ -253,12 +290,19 @@ class FaultChannel:
         if f.loss > 0 and self._loss.random() < f.loss:
             st.dropped += 1
             return []
+        t_air = now_s
+        if f.bandwidth_bps > 0:
+            done = self._radio(len(unit.data), now_s)
+            if done is None:
+                st.radio_dropped += 1
+                return []
+            t_air = done
         st.passed += 1
         copies = 1
         if f.duplicate > 0 and self._dup.random() < f.duplicate:
             copies = 2
             st.duplicated += 1
-        t = self._release_time(now_s)
+        t = self._release_time(t_air)
         out = []
         for k in range(copies):
             data, flipped = self._corrupt_bits(unit.data)
@@ -294,6 +338,19 @@ class FaultChannel:
         t = max(now_s + self.faults.latency_ms / 1000.0, self._last_release_s)
         self._last_release_s = t
         return [Release(t, unit.data, -1, False, True, True, -1)]
+
+    def _radio(self, n_bytes: int, now_s: float) -> float | None:
+        """The time a frame of ``n_bytes`` arriving at ``now_s`` is off the air, or None if the buffer is full."""
+        f = self.faults
+        byte_s = 10.0 / f.bandwidth_bps
+        queued = max(0.0, self._air_free_s - now_s) / byte_s
+        if queued + n_bytes > f.radio_buffer_bytes:
+            return None
+        self.stats.radio_queue_max_bytes = max(self.stats.radio_queue_max_bytes, round(queued) + n_bytes)
+        done = max(now_s, self._air_free_s) + n_bytes * byte_s
+        self._air_free_s = done
+        self.stats.radio_delay_ms_total += (done - now_s) * 1000.0
+        return done
 
     def _release_time(self, now_s: float) -> float:
         f = self.faults

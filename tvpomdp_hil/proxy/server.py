@@ -249,7 +249,7 @@ class Proxy:
 
 def format_stats(stats: dict[str, Any], out: TextIO) -> None:
     """Print the counters of both directions as a small table."""
-    keys = ["frames_in", "frames_out", "dropped", "outage_dropped", "duplicated", "reordered", "corrupted",
+    keys = ["frames_in", "frames_out", "dropped", "outage_dropped", "radio_dropped", "duplicated", "reordered", "corrupted",
             "bits_flipped", "delayed", "no_peer_dropped", "send_errors", "pending", "junk_bytes_in"]
     print(f"proxy: {stats['elapsed_s']:.1f} s, seed {stats['seed']}", file=out)
     print(f"  {'':16s}{'up':>10s}{'down':>10s}", file=out)
