@@ -51,7 +51,7 @@ CONTROLLER: list[Rule] = [
         lambda st, leaf: leaf.startswith(("Link._wait_readable", "select ")),
     ),
     ("wait: socket send (the kernel runs the SITL)", lambda st, leaf: leaf.startswith("mavtcp.write")),
-    ("start-up: waiting for the SITL to boot", lambda st, leaf: "SitlProcess.__enter__" in st),
+    ("wait: the SITL's boot (start-up)", lambda st, leaf: "SitlProcess.__enter__" in st),
     ("wait: other", lambda st, leaf: _idle(leaf)),
     ("start-up: imports", lambda st, leaf: "_find_and_load" in st),
     ("decision (MissionBrain.decide)", lambda st, leaf: "MissionBrain.decide" in st),
