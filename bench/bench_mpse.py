@@ -2,17 +2,16 @@
 
 Run:  .venv/bin/python bench/bench_mpse.py [--seeds 40] [--sections timing,table,variants,grid]
 
-* timing: median wall time of one full anchored-mode MPSE update (weights + EM estimate) with a
-  200-observation window, and its two parts; then the joint mode's update (path solve) at 20 and 50.
+* timing: median wall time of one full MPSE update (weights + EM estimate) at the shipped window
+  and with a 200-observation window, and its two parts; then ``rb-path``'s update (path solve) at 20 and 50.
 * table: MAE (mean and 95% CI over seeds) per estimator, scenario and sensor noise (2 and 4 deg),
-  all estimators at their shipped defaults (``mpse`` = joint mode, ``mpse-anchored`` = the paper's
-  one-step form), plus the paired difference mpse - each other estimator.
-* variants: mpse-anchored with one setting changed at a time from its defaults (negative
+  all estimators at their shipped defaults, plus the paired difference mpse - each other estimator.
+* variants: mpse with one setting changed at a time from its defaults (negative
   autocorrelation treatment, score scaling, window, weights, eps, warm-up, EM vs Newton).
 * controls: every estimator on two schedules nobody tuned for (T = t/20 rising; a sinusoid).
-* grid: the selection sweeps the defaults were chosen from (mean MAE over all ten cells, on seeds
-  disjoint from the ones the table reports): the anchored grid (``mpse-anchored``'s settings) and
-  the joint-mode grid (``mpse``'s); slow, not run by default.
+* grid: a sweep of mpse settings on this synthetic evidence (mean MAE over all ten cells, on seeds
+  disjoint from the ones the table reports; the shipped defaults were chosen on the GPS evidence,
+  ``bench/bench_ablation.py --sections tune``); gridjoint: rb-path's window; slow, not run by default.
 
 Synthetic evidence: :mod:`tvpomdp_hil.estimation.synthetic` (75 decision steps on [0, 20] s).
 Seeds: the table and variants use seeds 100.., the grid uses 0..19.
@@ -30,7 +29,7 @@ from multiprocessing import Pool
 import numpy as np
 from scipy import stats
 
-from tvpomdp_hil.estimation import MPSE, MPSEParams, make_estimator, mpse_weights
+from tvpomdp_hil.estimation import MPSE, MPSEParams, RBPath, make_estimator, mpse_weights
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture
 from tvpomdp_hil.estimation.synthetic import (
     CONTROL_SCENARIOS,
@@ -43,8 +42,8 @@ from tvpomdp_hil.estimation.synthetic import (
 DEG = math.pi / 180.0
 NOISES = (2.0, 4.0)
 TV = ("usv_s2", "rover_s2", "rover_s3")
-BASELINES = ("classical", "window", "discounted", "bocpd")
-MPSES = ("mpse", "mpse-anchored")
+BASELINES = ("classical", "window", "discounted", "bocpd", "adwin")
+MPSES = ("mpse", "rb-path")
 
 
 def evidence(seeds: range) -> dict[tuple[str, float], list]:
@@ -80,24 +79,30 @@ def row(label: str, res: dict) -> str:
 
 
 def section_timing() -> None:
-    print("== timing: one MPSE update (weights + estimate), 200-observation window ==")
+    print("== timing: one MPSE update (weights + estimate), shipped window and a 200-observation one ==")
     ev = generate_evidence("usv_s2", np.random.default_rng(0), n_steps=2400)
-    configs = [("shipped weights", {}), ("all three scores w=(1,1,1)", {"w_a": 1.0, "w_r": 1.0, "w_d": 1.0})]
+    configs = [("shipped defaults", {}), ("window=200", {"window": 200}),
+               ("window=200, w=(1,1,1)", {"window": 200, "w_a": 1.0, "w_r": 1.0, "w_d": 1.0})]
     for label, kw in configs:
         for method in ("em", "newton"):
-            est = MPSE(window=200, method=method, mode="anchored", **kw)
+            est = MPSE(method=method, **kw)
             est.reset([0.5, 0.5])
-            for i in range(200):
+            for i in range(est.params.window):
                 est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
-            times = []
-            for i in range(200, ev.t.size):
+            times, cpu = [], []
+            for i in range(est.params.window, ev.t.size):
                 t0 = time.perf_counter()
+                c0 = time.thread_time()
                 est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
+                cpu.append(time.thread_time() - c0)
                 times.append(time.perf_counter() - t0)
             tt = np.array(times) * 1e6
-            print(f"{label:28s} method={method:6s} median {np.median(tt):7.1f} us   "
-                  f"p90 {np.percentile(tt, 90):7.1f} us   (n={tt.size}, window full)")
-        prm = MPSEParams(window=200, **kw)
+            tc = np.array(cpu) * 1e6
+            print(f"{label:28s} method={method:6s} wall median {np.median(tt):7.1f} us p90 {np.percentile(tt, 90):7.1f} us"
+                  f" | CPU median {np.median(tc):7.1f} us p90 {np.percentile(tc, 90):7.1f} us (n={tt.size}, window full)")
+        if "window" not in kw:
+            continue
+        prm = MPSEParams(**kw)
         buf_t, buf_z, buf_l = ev.t[:200].copy(), ev.z[:200].copy(), ev.likelihood[:200].copy()
         reps = 3000
         t0 = time.perf_counter()
@@ -114,11 +119,11 @@ def section_timing() -> None:
 
 
 def section_timing_joint() -> None:
-    print("== timing: one MPSE update in joint mode (path solve), window full ==")
+    print("== timing: one rb-path update (path solve), window full ==")
     ev = generate_evidence("usv_s2", np.random.default_rng(0), n_steps=600)
     for window in (20, 50):
-        for label, kw in (("defaults", {}), ("recency w_r=1", {"w_r": 1.0})):
-            est = MPSE(window=window, mode="joint", **kw)
+        for label in ("defaults",):
+            est = RBPath(window=window)
             est.reset([0.5, 0.5])
             for i in range(window):
                 est.update(float(ev.t[i]), ev.likelihood[i], float(ev.z[i]))
@@ -148,8 +153,8 @@ def section_table(evs: dict) -> dict:
         for so in NOISES:
             cells = " ".join(f"{res[n][(sc, so)].mean():7.3f}+-{ci95(res[n][(sc, so)]):5.3f}" for n in res)
             print(f"{sc:>9} {int(so):>4}d {cells}")
-    others = ("mpse-anchored",) + BASELINES
-    print("\npaired difference mpse (joint) - other (negative = mpse better), mean +- 95% CI:")
+    others = ("rb-path",) + BASELINES
+    print("\npaired difference mpse - other (negative = mpse better), mean +- 95% CI:")
     print(f"{'scenario':>9} {'noise':>5} " + " ".join(f"{n:>15}" for n in others))
     for sc in SCENARIOS:
         for so in NOISES:
@@ -168,7 +173,7 @@ def section_table(evs: dict) -> dict:
 
 
 def section_variants(evs: dict) -> None:
-    print("== mpse-anchored variants (mean MAE) ==")
+    print("== mpse variants (mean MAE) ==")
     d = MPSEParams()
     blocks: list[tuple[str, list[tuple[str, dict]]]] = []
     one = [("shipped defaults", {})]
@@ -201,7 +206,7 @@ def section_variants(evs: dict) -> None:
         print(f"-- {title}")
         print(header())
         for label, kw in variants:
-            print(row(label, run_all(evs, "mpse-anchored", **kw)), flush=True)
+            print(row(label, run_all(evs, "mpse", **kw)), flush=True)
     print()
 
 
@@ -221,42 +226,36 @@ def section_controls(seeds: range) -> None:
     print()
 
 
-def _grid_job(args: tuple[dict, dict]) -> tuple[dict, dict]:
-    evs, kw = args
-    return kw, run_all(evs, "mpse", **kw)
+def _grid_job(args: tuple[dict, dict, str]) -> tuple[dict, dict]:
+    evs, kw, name = args
+    return kw, run_all(evs, name, **kw)
 
 
 def section_grid_joint(evs: dict, jobs: int) -> None:
-    print("== joint-mode selection grid (tuning seeds), all by mean MAE over the ten cells ==")
-    grid = []
-    for window in (10, 20, 40, 75):
-        for wa, wr, wd in ((0, 0, 0), (0, 1, 0), (0, 1, 0.5), (1, 1, 1)):
-            for eps in (2.0, 8.0):
-                if wr == 0 and eps != 2.0:
-                    continue
-                grid.append({"mode": "joint", "window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps})
+    print("== rb-path window (tuning seeds), by mean MAE over the ten cells ==")
+    grid = [{"window": w} for w in (10, 20, 40, 75)]
     with Pool(jobs) as pool:
-        results = pool.map(_grid_job, [(evs, kw) for kw in grid], chunksize=2)
+        results = pool.map(_grid_job, [(evs, kw, "rb-path") for kw in grid], chunksize=1)
     scored = [(np.mean([v.mean() for v in res.values()]), kw, res) for kw, res in results]
     scored.sort(key=lambda s: s[0])
     print(header())
     for _, kw, res in scored:
-        print(row(" ".join(f"{k}={v}" for k, v in kw.items() if k != "mode"), res))
+        print(row(" ".join(f"{k}={v}" for k, v in kw.items()), res))
     print()
 
 
 def section_grid(evs: dict, jobs: int) -> None:
-    print("== anchored selection grid (tuning seeds), best 25 by mean MAE over all ten cells ==")
+    print("== mpse grid on synthetic evidence (tuning seeds), best 25 by mean MAE over all ten cells ==")
     grid = []
     for window, (wa, wr, wd), eps, warm, ps in itertools.product(
         (20, 40, 75), itertools.product((0, 0.5, 1), (0, 0.5, 1), (0, 0.5, 1)), (0.5, 2.0, 8.0), (0, 5), (2.0, 5.0)
     ):
         if wr == 0 and eps != 2.0:
             continue
-        grid.append({"mode": "anchored", "window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps,
+        grid.append({"window": window, "w_a": wa, "w_r": wr, "w_d": wd, "eps": eps,
                      "warmup": warm, "prior_strength": ps})
     with Pool(jobs) as pool:
-        results = pool.map(_grid_job, [(evs, kw) for kw in grid], chunksize=8)
+        results = pool.map(_grid_job, [(evs, kw, "mpse") for kw in grid], chunksize=8)
     scored = [(np.mean([v.mean() for v in res.values()]), kw, res) for kw, res in results]
     scored.sort(key=lambda s: s[0])
     print(header())

@@ -40,7 +40,9 @@ from tvpomdp_hil.estimation.synthetic import (
 )
 
 DEG = math.pi / 180.0
-NAMES = sorted(ESTIMATORS)
+# Estimators that learn from evidence; ``oracle`` reports the simulator's ground truth instead and
+# refuses evidence-only use (tvpomdp_hil.estimation.reference has its own tests).
+NAMES = sorted(n for n in ESTIMATORS if not getattr(ESTIMATORS[n], "needs_truth", False))
 
 
 def onehot_stream(rng: np.random.Generator, T: np.ndarray) -> np.ndarray:
@@ -106,6 +108,10 @@ def test_estimates_are_probability_vectors(rows, name: str) -> None:
 def test_three_outcomes_work_everywhere(rows) -> None:
     ell = np.array(rows)
     for name in NAMES:
+        if name == "rb-path":  # the path solver is for two outcomes: a clear error instead
+            with pytest.raises(ValueError, match="two-outcome"):
+                make_estimator(name, 0.05, prior=[0.6, 0.3, 0.1])
+            continue
         est = make_estimator(name, 0.05, prior=[0.6, 0.3, 0.1])
         for p in feed(est, ell):
             assert abs(p.sum() - 1.0) <= 1e-12 and np.all(p >= 0.0)
@@ -127,7 +133,7 @@ def test_update_returns_a_copy_and_estimate_matches() -> None:
 @pytest.mark.parametrize("normalise", ["sum", "max", "none"])
 def test_mpse_respects_rate_bound(negative: str, normalise: str) -> None:
     ev = generate_evidence("rover_s3", np.random.default_rng(2), n_steps=120)
-    est = MPSE(delta_max=0.02, mode="anchored", negative=negative, normalise=normalise, w_a=1.0, w_r=1.0,
+    est = MPSE(delta_max=0.02, negative=negative, normalise=normalise, w_a=1.0, w_r=1.0,
                w_d=1.0)
     p = run_estimator(est, ev)
     steps = np.abs(np.diff(np.vstack(([0.5, 0.5], p)), axis=0))
@@ -135,13 +141,42 @@ def test_mpse_respects_rate_bound(negative: str, normalise: str) -> None:
     assert steps[warm:].max() <= 0.02 + 1e-12
     assert steps[warm:].max() >= 0.02 - 1e-12  # the bound is really active on this schedule
     # the paper's scheme (no warm-up) bounds every step, the first one included
-    p0 = run_estimator(MPSE(delta_max=0.02, mode="anchored", warmup=0, negative=negative, normalise=normalise),
+    p0 = run_estimator(MPSE(delta_max=0.02, warmup=0, negative=negative, normalise=normalise),
                        ev)
     assert np.abs(np.diff(np.vstack(([0.5, 0.5], p0)), axis=0)).max() <= 0.02 + 1e-12
 
 
+# One evidence step: likelihood pair (any positive scale, either may be 0) and the gap to the previous
+# step in decision steps (0.3 .. 6: several steps may pass without evidence).
+evidence_steps = st.lists(
+    st.tuples(st.floats(0.0, 1e3), st.floats(0.0, 1e3), st.floats(0.3, 6.0)).filter(lambda r: max(r[:2]) > 1e-300),
+    min_size=1,
+    max_size=90,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(evidence_steps, st.sampled_from([0.005, 0.02, 0.03, 0.1]), st.sampled_from([2, 5, 20, 40, 80]),
+       st.floats(0.05, 0.95), st.sampled_from([None, 10.0]))
+def test_mpse_defaults_keep_the_rate_bound_after_warmup(rows, delta: float, window: int, prior: float,
+                                                        step_dt: float | None) -> None:
+    # The paper's constraint |T_t - T_{t-1}| <= delta_max per decision step, at the shipped weights,
+    # for random likelihoods, random gaps and any window fill (runs shorter and longer than the window).
+    est = make_estimator("mpse", delta, prior=[prior, 1.0 - prior], window=window, step_dt=step_dt)
+    assert est.params.warmup <= 5
+    dt = 10.0 if step_dt is None else step_dt
+    t, prev = 0.0, est.estimate[0]
+    for i, (a, b, gap) in enumerate(rows):
+        t += gap * dt
+        p = est.update(t, [a, b], a / (a + b))[0]
+        steps = 1 if step_dt is None else max(1, round(gap))
+        if i >= est.params.warmup:
+            assert abs(p - prev) <= delta * steps + 1e-12, (i, p, prev, steps)
+        prev = p
+
+
 def test_mpse_bound_scales_with_skipped_steps() -> None:
-    est = MPSE(delta_max=0.02, mode="anchored", step_dt=0.5, warmup=0)
+    est = MPSE(delta_max=0.02, step_dt=0.5, warmup=0)
     est.update(0.0, [0.0, 1.0], 0.0)
     before = est.estimate[0]
     after = est.update(2.0, [0.0, 1.0], 0.0)[0]  # four decision steps later
@@ -149,7 +184,7 @@ def test_mpse_bound_scales_with_skipped_steps() -> None:
 
 
 def test_mpse_warmup_lifts_the_bound_for_first_updates() -> None:
-    est = MPSE(delta_max=0.02, mode="anchored", warmup=1, prior_strength=2.0)
+    est = MPSE(delta_max=0.02, warmup=1, prior_strength=2.0)
     p = est.update(0.0, [1.0, 0.0], 1.0)
     assert p[0] == pytest.approx(2.0 / 3.0)  # (1 pseudo + 1 observed) / (2 pseudo + 1)
     q = est.update(0.25, [1.0, 0.0], 1.0)
@@ -177,8 +212,11 @@ def test_mpse_weights_follow_the_paper_scores() -> None:
                                np.maximum(acf, 0.0), atol=1e-12)
     np.testing.assert_allclose(mpse_weights(t, ts, z, MPSEParams(**raw, negative="shift")),
                                0.5 * (1.0 + acf), atol=1e-12)
+    # recency: age in decision steps, from step_dt, or the number of updates back without it
+    rec = mpse_weights(t, ts, z, MPSEParams(normalise="none", w_a=0.0, w_d=0.0, w_r=1.0, eps=0.1, step_dt=0.125))
+    np.testing.assert_allclose(rec, 1.0 / ((t - ts) / 0.125 + 0.1))
     rec = mpse_weights(t, ts, z, MPSEParams(normalise="none", w_a=0.0, w_d=0.0, w_r=1.0, eps=0.1))
-    np.testing.assert_allclose(rec, 1.0 / (t - ts + 0.1))
+    np.testing.assert_allclose(rec, 1.0 / (np.arange(29, -1, -1) + 0.1))
     dev = mpse_weights(t, ts, z, MPSEParams(normalise="none", w_a=0.0, w_r=0.0, w_d=1.0))
     np.testing.assert_allclose(dev, np.abs(z - z.mean()))
     # sum-normalised: each term contributes exactly its mixing weight
@@ -196,10 +234,9 @@ def test_mpse_weights_degenerate_window() -> None:
 
 
 def test_mpse_beats_classical_on_drifting_schedule() -> None:
-    # USV scenario 2 (T = 1 - t/20, sensor noise 2 deg), seeds 500..519, shipped defaults (joint mode).
-    # Measured: MPSE 0.176, classical 0.261, gap 0.085 (standard error 0.011), MPSE better on 20 of 20
-    # seeds (anchored form before it: 0.192, gap 0.069). The thresholds sit well below that, so the
-    # test fails if the advantage halves.
+    # USV scenario 2 (T = 1 - t/20, sensor noise 2 deg), seeds 500..519, shipped defaults.
+    # Measured: MPSE 0.184, classical 0.261, gap 0.077 (standard error 0.007), MPSE better on 20 of 20
+    # seeds. The thresholds sit well below that, so the test fails if the advantage halves.
     gaps = []
     for seed in range(20):
         ev = generate_evidence("usv_s2", np.random.default_rng(500 + seed))
@@ -271,6 +308,33 @@ def test_bocpd_reacts_to_abrupt_change_faster_than_classical() -> None:
             lags.append(int(below[0]) if below.size else 150)
     assert np.median(lags_b) <= 15
     assert np.median(lags_c) >= 3 * np.median(lags_b)
+
+
+def test_adwin_cuts_its_window_at_an_abrupt_change() -> None:
+    from river.drift import ADWIN
+
+    rng = np.random.default_rng(7)
+    T = np.r_[np.full(120, 0.9), np.full(120, 0.15)]
+    ell = onehot_stream(rng, T)
+    est = make_estimator("adwin", 0.02)
+    p = feed(est, ell)
+    # river's ADWIN fed the same z series keeps the same window: the estimator uses it, not its own
+    ref = ADWIN(delta=0.002, clock=1, min_window_length=5, grace_period=10)
+    for row in ell:
+        ref.update(nominal_score(row))
+    assert est.width == int(ref.width) and est.changes >= 1
+    assert est.width < 120  # only samples after the change are left ...
+    n = est.width  # ... and the estimate is the window MLE of exactly those
+    assert p[-1, 0] == pytest.approx((1.0 + ell[-n:, 0].sum()) / (2.0 + n))
+    assert abs(p[-1, 0] - 0.15) < 0.1
+    c = feed(ClassicalMLE(), ell)
+    assert abs(c[-1, 0] - 0.15) > 0.25  # the cumulative MLE still averages both regimes
+    # no change: the window is the whole run, and the estimate the classical MLE
+    ell2 = onehot_stream(np.random.default_rng(8), np.full(100, 0.7))
+    a = make_estimator("adwin", 0.02)
+    pa = feed(a, ell2)
+    assert a.changes == 0 and a.width == 100
+    np.testing.assert_allclose(pa, feed(ClassicalMLE(), ell2), atol=1e-9)
 
 
 def test_bocpd_pruning_bounds_hypotheses() -> None:

@@ -1,4 +1,4 @@
-"""Joint rate-bounded path MLE (k = 2): optimum against CVXOPT, edge cases, and MPSE's joint mode."""
+"""Joint rate-bounded path MLE (k = 2): optimum against CVXOPT, edge cases, and the ``rb-path`` estimator."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from tvpomdp_hil.estimation import (
-    MPSE,
     EstimationInputError,
+    RBPath,
     joint_path_mle2,
     make_estimator,
     maximise_weighted_mixture,
@@ -158,52 +158,57 @@ def test_input_errors() -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# MPSE joint mode
+# rb-path: the estimator built on the path MLE
 # --------------------------------------------------------------------------------------------------
 
 
-def test_joint_mode_reports_the_newest_point_of_the_optimal_path() -> None:
+def test_rb_path_reports_the_newest_point_of_the_optimal_path() -> None:
     ev = generate_evidence("usv_s2", np.random.default_rng(3), n_steps=40)
-    est = MPSE(delta_max=0.02, mode="joint")
+    est = make_estimator("rb-path", 0.02)
+    assert isinstance(est, RBPath) and est.name == "rb-path"
     out = run_estimator(est, ev)
     path = est.last_path
-    assert path.size == est.params.window
+    assert path.size == est.window
     assert out[-1, 0] == pytest.approx(path[-1], abs=1e-12)
     assert np.all(np.abs(np.diff(path)) <= 0.02 + 1e-9)
-    # the same window solved directly
+    # the same window solved directly: equal weights, pseudo-counts 2 * prior spread over the steps
     lk = ev.likelihood[-path.size :]
     lk = lk / lk.max(axis=1, keepdims=True)
-    w = est.last_weights * (path.size / est.last_weights.sum())
-    share = w / w.sum()
-    ref = cvxopt_path(lk[:, 0], lk[:, 1], w, np.full(path.size - 1, 0.02), 1.0 * share, 1.0 * share)
+    share = np.full(path.size, 1.0 / path.size)
+    ref = cvxopt_path(lk[:, 0], lk[:, 1], np.ones(path.size), np.full(path.size - 1, 0.02), share, share)
     assert np.abs(path - ref).max() <= 1e-5
 
 
-def test_joint_mode_rate_scales_with_skipped_steps() -> None:
-    est = MPSE(delta_max=0.05, mode="joint", step_dt=1.0, prior_strength=0.0, w_r=1.0)
+def test_rb_path_rate_scales_with_skipped_steps() -> None:
+    est = RBPath(delta_max=0.05, step_dt=1.0, prior_strength=0.0)
     est.update(0.0, [1.0, 0.0], 1.0)
     est.update(4.0, [0.0, 1.0], 0.0)  # four steps later: the path may fall by 0.2
-    # recency weights 1/6 : 1/2 -> 0.25 log(x1 + 0.2) + 0.75 log(1 - x1): x1 = 0.1, x0 = 0.3
-    np.testing.assert_allclose(est.last_path, [0.3, 0.1], atol=1e-6)
-    est = MPSE(delta_max=0.05, mode="joint", step_dt=None, prior_strength=0.0, w_r=1.0)
+    # max log x0 + log(1 - x1) with x0 - x1 <= 0.2: x0 = 0.6, x1 = 0.4
+    np.testing.assert_allclose(est.last_path, [0.6, 0.4], atol=1e-6)
+    est = RBPath(delta_max=0.05, step_dt=None, prior_strength=0.0)
     est.update(0.0, [1.0, 0.0], 1.0)
     est.update(4.0, [0.0, 1.0], 0.0)  # step_dt None: one update is one step
     assert est.last_path[0] - est.last_path[1] == pytest.approx(0.05, abs=1e-6)
 
 
-def test_both_modes_are_registered_and_differ() -> None:
-    ev = generate_evidence("rover_s2", np.random.default_rng(4))
-    joint = make_estimator("mpse", 0.03)
-    anchored = make_estimator("mpse-anchored", 0.03)
-    assert joint.params.mode == "joint" and anchored.params.mode == "anchored"
-    assert anchored.name == "mpse-anchored"
-    assert not np.allclose(run_estimator(joint, ev), run_estimator(anchored, ev))
-    with pytest.raises(EstimationInputError, match="mode"):
-        MPSE(mode="both")
+def test_rb_path_consecutive_outputs_are_not_rate_bounded() -> None:
+    # What separates it from MPSE: the path is refitted every step, so its newest point can jump by
+    # far more than delta_max between updates even though each path keeps the bound.
+    jumps = []
+    for seed in range(5):
+        ev = generate_evidence("usv_s2", np.random.default_rng(40 + seed))
+        p = run_estimator(make_estimator("rb-path", 0.02), ev)[:, 0]
+        jumps.append(np.abs(np.diff(p)).max())
+    assert max(jumps) > 3 * 0.02
 
 
-def test_joint_mode_three_outcomes_falls_back_to_anchored() -> None:
-    est = MPSE(mode="joint")
-    est.reset([0.6, 0.3, 0.1])
-    p = est.update(0.0, [1.0, 0.2, 0.1], 0.8)
-    assert abs(p.sum() - 1.0) < 1e-12 and est.last_path.size == 0
+def test_rb_path_errors() -> None:
+    with pytest.raises(EstimationInputError, match="two-outcome"):
+        RBPath(prior=[0.5, 0.3, 0.2])
+    est = RBPath()
+    with pytest.raises(EstimationInputError, match="two-outcome"):
+        est.reset([0.5, 0.3, 0.2])
+    for kw, field in (({"window": 1}, "window"), ({"delta_max": -0.1}, "delta_max"), ({"step_dt": 0.0}, "step_dt"),
+                      ({"tol": 0.0}, "tol"), ({"prior_strength": math.nan}, "prior_strength")):
+        with pytest.raises(EstimationInputError, match=field):
+            RBPath(**kw)

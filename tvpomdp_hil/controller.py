@@ -42,7 +42,7 @@ import numpy as np
 
 from .belief import GridBelief
 from .errors import CommandRefused, ConfigError, TvpomdpError, WaitTimeout
-from .estimation import make_estimator
+from .estimation import make_estimator, takes_step_dt
 from .evidence import CourseEvidence, EvidenceConfig
 from .geodesy import GeoOrigin
 from .interrupts import critical
@@ -91,10 +91,11 @@ def enu_course_to_compass(course_rad: float) -> float:
 
 
 def build_estimator(name: str, profile: VehicleProfile, prior_T: float, params: dict[str, Any] | None = None) -> Any:
-    """An estimator by name for this vehicle: ``Δmax`` from its profile, and for MPSE the decision step
-    (so a skipped, unusable step counts as elapsed time for the rate bound)."""
+    """An estimator by name for this vehicle: ``Δmax`` from its profile, and for the rate-bounded ones
+    (``mpse``, ``rb-path``) the decision step (so a skipped, unusable step counts as elapsed time for
+    the rate bound)."""
     p = dict(params or {})
-    if name.startswith("mpse"):
+    if takes_step_dt(name):
         p.setdefault("step_dt", profile.decision_step_s)
     return make_estimator(name, profile.planner.delta_max, (prior_T, 1.0 - prior_T), **p)
 

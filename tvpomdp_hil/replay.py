@@ -286,7 +286,7 @@ def draw_estimate(ax: Any, series: ReplaySeries) -> None:
     """``T̂_t`` against ``T_t`` per decision, with the ``Δmax`` band: at each decision after the first,
     the previous ``T̂`` ± ``Δmax`` × (decision steps elapsed), clipped to [0, 1] — as far as ``T_t`` itself
     can move in that time. Estimates outside it (circled) moved further than the truth could: the
-    estimator revised its guess (a warm-up, or MPSE's joint mode refitting its window's path)."""
+    estimator revised its guess (a warm-up, or rb-path refitting its window's path)."""
     t = np.asarray(series.t, dtype=float)
     if not t.size:
         return

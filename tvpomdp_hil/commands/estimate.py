@@ -194,6 +194,8 @@ def bench(
     from ..rollout import default_steps, rollout, step_information
 
     make_estimator, _ = _estimator_factory()
+    from ..estimation import takes_step_dt
+
     n_steps = steps or default_steps(setup.schedule, setup.step_s)
     evidence_config = EvidenceConfig.from_profile(
         setup.profile, gps_sigma_m=max(setup.gps_sigma_m, 1e-6), gps_rate_hz=setup.gps_rate_hz, anchor=anchor
@@ -212,7 +214,7 @@ def bench(
                  "schedule": ro.t / setup.schedule.time_unit_s}[time_base]  # fmt: skip
         step_unit = {"seconds": setup.step_s, "steps": 1.0, "schedule": setup.step_s / setup.schedule.time_unit_s}
         for name in names:
-            params: dict[str, Any] = {"step_dt": step_unit[time_base]} if name.startswith("mpse") else {}
+            params: dict[str, Any] = {"step_dt": step_unit[time_base]} if takes_step_dt(name) else {}
             params.update((overrides or {}).get(name, {}))
             est = make_estimator(name, setup.delta_max, (prior, 1.0 - prior), **params)
             t_hat = run_estimator_on(est, ro, times)

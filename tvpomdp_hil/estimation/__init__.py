@@ -5,19 +5,21 @@
 * :class:`Estimator` -- the one online interface: ``reset(prior)``, ``update(t, likelihood, z)`` ->
   estimate (``estimate[0] = T_t``), ``estimate``, ``name``. Evidence and EM design:
   :mod:`~tvpomdp_hil.estimation.base`, :mod:`~tvpomdp_hil.estimation.em`.
-* :func:`joint_path_mle2` -- the rate-bounded path MLE (``k = 2``) behind MPSE's joint mode.
-* :class:`MPSE` (``mpse``; :class:`MPSEAnchored` is ``mpse-anchored``, the paper's one-step form) and the baselines :class:`ClassicalMLE`, :class:`WindowMLE`, :class:`DiscountedMLE`,
-  :class:`BOCPD`; :func:`make_estimator` builds any of them by name.
+* :func:`joint_path_mle2` -- the rate-bounded path MLE (``k = 2``) behind :class:`RBPath` (``rb-path``).
+* :class:`MPSE` (``mpse``, the paper's score-weighted window MLE in a rate box around the previous
+  estimate), :class:`RBPath` and the baselines :class:`ClassicalMLE`, :class:`WindowMLE`,
+  :class:`DiscountedMLE`, :class:`BOCPD`, :class:`ADWINMLE` (``adwin``); :func:`make_estimator` builds
+  any of them by name.
 * :mod:`~tvpomdp_hil.estimation.synthetic` -- the paper's scenarios as synthetic evidence.
 """
 
 from __future__ import annotations
 
 from tvpomdp_hil.estimation.base import Estimator, WindowBuffer, nominal_score
-from tvpomdp_hil.estimation.baselines import BOCPD, ClassicalMLE, DiscountedMLE, WindowMLE
+from tvpomdp_hil.estimation.baselines import ADWINMLE, BOCPD, ClassicalMLE, DiscountedMLE, WindowMLE
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture, weighted_log_likelihood
 from tvpomdp_hil.estimation.errors import EstimationInputError
-from tvpomdp_hil.estimation.joint import PathSolution, joint_path_mle2, path_objective
+from tvpomdp_hil.estimation.joint import PathSolution, RBPath, joint_path_mle2, path_objective
 from tvpomdp_hil.estimation.mle import (
     CoupledSolution,
     KKTSolution,
@@ -27,11 +29,11 @@ from tvpomdp_hil.estimation.mle import (
     log_likelihood,
     mle2,
 )
-from tvpomdp_hil.estimation.mpse import ANCHORED_DEFAULTS, MPSE, MPSEAnchored, MPSEParams, mpse_weights
-from tvpomdp_hil.estimation.registry import ESTIMATORS, make_estimator
+from tvpomdp_hil.estimation.mpse import MPSE, MPSEParams, elapsed_steps, mpse_weights
+from tvpomdp_hil.estimation.registry import ESTIMATORS, make_estimator, takes_step_dt
 
 __all__ = [
-    "ANCHORED_DEFAULTS",
+    "ADWINMLE",
     "BOCPD",
     "ClassicalMLE",
     "CoupledSolution",
@@ -41,13 +43,14 @@ __all__ = [
     "EstimationInputError",
     "KKTSolution",
     "MPSE",
-    "MPSEAnchored",
     "MPSEParams",
     "PathSolution",
+    "RBPath",
     "WindowBuffer",
     "WindowMLE",
     "constrained_weighted_mle",
     "constrained_weighted_mle_kkt",
+    "elapsed_steps",
     "coupled_weighted_mle_osqp",
     "joint_path_mle2",
     "log_likelihood",
@@ -57,5 +60,6 @@ __all__ = [
     "mpse_weights",
     "nominal_score",
     "path_objective",
+    "takes_step_dt",
     "weighted_log_likelihood",
 ]

@@ -8,6 +8,8 @@
   ``1/(1-gamma)`` steps), EM over the steps whose weight is still above ``1e-4``.
 * :class:`BOCPD` -- Adams & MacKay (2007) Bayesian online change-point detection with a
   Dirichlet-categorical segment model and a constant hazard.
+* :class:`ADWINMLE` -- the MLE of the adaptive window that river's ``ADWIN`` (Bifet & Gavalda 2007)
+  keeps on the evidence series ``z``: the samples since its last detected change.
 
 The count-based ones add Dirichlet pseudo-counts ``prior_strength * prior`` (default 2, i.e. Beta(1,1)
 for a uniform prior): a single soft observation otherwise puts the MLE on a vertex of the simplex.
@@ -24,7 +26,7 @@ from tvpomdp_hil.estimation.base import Estimator, WindowBuffer
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture
 from tvpomdp_hil.estimation.errors import EstimationInputError
 
-__all__ = ["ClassicalMLE", "WindowMLE", "DiscountedMLE", "BOCPD"]
+__all__ = ["ADWINMLE", "BOCPD", "ClassicalMLE", "DiscountedMLE", "WindowMLE"]
 
 
 def _check_number(name: str, value: object, lo: float, hi: float = math.inf, *, open_lo: bool = False,
@@ -112,6 +114,62 @@ class DiscountedMLE(_EMEstimator):
 
     def _weights(self, n: int) -> np.ndarray:
         return self._decay[-n:]
+
+
+class ADWINMLE(_EMEstimator):
+    """Window MLE over ADWIN's adaptive window (``river.drift.ADWIN``, not re-implemented here).
+
+    Each step's ``z`` is fed to ADWIN; ADWIN drops its oldest samples whenever two sub-windows have
+    means that differ by more than its Hoeffding-style bound at confidence ``delta``, so its width is
+    the number of recent samples since the last detected change. The estimate is the same EM/exact
+    M-step MLE as :class:`WindowMLE` on those ``min(width, max_window)`` newest steps. ``clock=1``
+    checks for a change at every step (river's default 32 is for long streams; runs here have
+    ~70 steps). river is imported when the first estimator is built, not with this module.
+    """
+
+    name: ClassVar[str] = "adwin"
+
+    def __init__(self, prior: object = (0.5, 0.5), *, delta: float = 0.002, max_window: int = 500,
+                 min_window_length: int = 5, grace_period: int = 10, prior_strength: float = 2.0,
+                 em_iters: int = 50, em_tol: float = 1e-9) -> None:
+        self.delta = _check_number("delta", delta, 0.0, 1.0, open_lo=True, open_hi=True)
+        for label, v in (("max_window", max_window), ("min_window_length", min_window_length),
+                         ("grace_period", grace_period)):
+            if not (isinstance(v, int) and v >= 1):
+                raise EstimationInputError(f"{label} must be an integer >= 1, got {v!r}")
+        self.min_window_length = min_window_length
+        self.grace_period = grace_period
+        super().__init__(prior, max_window, prior_strength, em_iters, em_tol)
+
+    def _reset(self) -> None:
+        from river.drift import ADWIN  # heavy import (~1.5 s), only when an ADWIN estimator is built
+
+        super()._reset()
+        self._adwin = ADWIN(delta=self.delta, clock=1, min_window_length=self.min_window_length,
+                            grace_period=self.grace_period)
+        self.changes = 0
+
+    @property
+    def width(self) -> int:
+        """Number of newest steps the estimate uses (ADWIN's window, capped by ``max_window``)."""
+        return max(1, min(int(self._adwin.width), len(self._buf)))
+
+    def _update(self, t: float, ell: np.ndarray, z: float) -> np.ndarray:
+        self._buf.append(t, ell, z)
+        self._adwin.update(z)
+        if self._adwin.drift_detected:
+            self.changes += 1
+        n = self.width
+        return maximise_weighted_mixture(
+            self._buf.likelihood[-n:],
+            np.ones(n),
+            self._prior,
+            math.inf,
+            start=self._estimate,
+            pseudo_counts=self._strength * self._prior,
+            iters=self._em_iters,
+            tol=self._em_tol,
+        )
 
 
 class BOCPD(Estimator):

@@ -1,4 +1,4 @@
-"""Joint rate-bounded path MLE for ``k = 2`` (Ornik & Topcu's formulation on MPSE's window).
+"""Joint rate-bounded path MLE for ``k = 2`` (Ornik & Topcu's formulation on a window) and ``rb-path``.
 
 Problem (``n`` steps of a window, ``x_i = T_i`` the nominal probability at step ``i``)::
 
@@ -22,7 +22,7 @@ the relative residuals fall below ``tol``.
 
 Accuracy, checked against CVXOPT (``solvers.cp`` at 1e-12 tolerances) on 200 random instances
 (``n`` 1..59, ``d`` in {0, 0.01, 0.05, 0.2, 1}, pseudo-counts 0 or 0.05): worst ``max |x - x_cvxopt|``
-2.0e-7 at ``tol=1e-12`` (this function's default), 1.2e-6 at 1e-11 (MPSE's ``joint_tol``), 7.8e-5
+2.0e-7 at ``tol=1e-12`` (this function's default), 1.2e-6 at 1e-11 (:class:`RBPath`'s ``tol``), 7.8e-5
 at 1e-9; median 10-11 iterations, max 33. ``tests/test_joint.py`` asserts 1e-6 on 40 of them.
 
 Edge cases (tested): ``d = 0`` gives a constant path equal to the weighted MLE of the whole window;
@@ -34,14 +34,15 @@ returned (its mean as a constant path if ``x_ref`` breaks the rate bound).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dgttrf, dgttrs, dpttrf, dpttrs
 
+from tvpomdp_hil.estimation.base import Estimator, WindowBuffer
 from tvpomdp_hil.estimation.errors import EstimationInputError
 
-__all__ = ["PathSolution", "joint_path_mle2", "path_objective"]
+__all__ = ["PathSolution", "RBPath", "joint_path_mle2", "path_objective"]
 
 
 class PathSolution(NamedTuple):
@@ -171,7 +172,7 @@ def _tridiag_resolve(factor: tuple, rhs: np.ndarray) -> np.ndarray:
 
 def _solve(a: np.ndarray, b: np.ndarray, w: np.ndarray, d: np.ndarray, c0: np.ndarray, c1: np.ndarray,
            xr: np.ndarray, tol: float, max_iter: int) -> PathSolution:
-    """Interior point without input checks (the MPSE hot path calls this directly).
+    """Interior point without input checks (:class:`RBPath` calls this directly).
 
     Constraint rows ``G x <= h`` in this order: ``-x_i <= 0`` (n), ``x_i <= 1`` (n),
     ``x_{i+1} - x_i <= d_i`` (n-1), ``x_i - x_{i+1} <= d_i`` (n-1).
@@ -248,3 +249,72 @@ def _solve(a: np.ndarray, b: np.ndarray, w: np.ndarray, d: np.ndarray, c0: np.nd
             alpha *= 0.5
         x, s, lam = xn, sn, ln
     return PathSolution(np.clip(x, 0.0, 1.0), it, gap)
+
+
+class RBPath(Estimator):
+    """``rb-path``: the rate-bounded path MLE of the window (Ornik & Topcu style), its newest point reported.
+
+    Each update solves :func:`joint_path_mle2` over the last ``window`` steps with equal weights,
+    ``|T_{i+1} - T_i| <= delta_max * (decision steps between i and i+1)`` (steps from ``step_dt``; one
+    per update without it) and pseudo-counts ``prior_strength * prior`` spread evenly over the steps,
+    warm-started from the previous path shifted by one, and reports ``T_t`` = the path's newest point.
+    The bound holds *within* each path; the path is refitted every step, so consecutive reported
+    estimates are NOT bounded by ``delta_max``: they moved by up to 0.29 per decision step on the
+    paper's scenarios and 0.33 on the held-out schedules (``bench/bench_ablation.py``, GPS evidence).
+    ``k = 2`` only (the path solver's case).
+    """
+
+    name: ClassVar[str] = "rb-path"
+
+    def __init__(self, prior: object = (0.5, 0.5), *, delta_max: float = 0.02, window: int = 20,
+                 step_dt: float | None = None, prior_strength: float = 2.0, tol: float = 1e-11) -> None:
+        for label, v in (("delta_max", delta_max), ("prior_strength", prior_strength)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
+                raise EstimationInputError(f"{label} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(window, int) and window >= 2):
+            raise EstimationInputError(f"window must be an integer >= 2, got {window!r}")
+        if step_dt is not None and not (isinstance(step_dt, int | float) and math.isfinite(step_dt) and step_dt > 0):
+            raise EstimationInputError(f"step_dt must be None or a finite number > 0 (s), got {step_dt!r}")
+        if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0.0):
+            raise EstimationInputError(f"tol must be a finite number > 0, got {tol!r}")
+        self.delta_max = float(delta_max)
+        self.window = window
+        self.step_dt = step_dt
+        self.prior_strength = float(prior_strength)
+        self.tol = float(tol)
+        super().__init__(prior)
+        if self.k != 2:
+            raise EstimationInputError(f"rb-path needs a two-outcome prior, got {self.k} outcomes")
+
+    def reset(self, prior: object) -> None:
+        super().reset(prior)
+        if self.k != 2:
+            raise EstimationInputError(f"rb-path needs a two-outcome prior, got {self.k} outcomes")
+
+    def _reset(self) -> None:
+        self._buf = WindowBuffer(self.k, self.window)
+        self._path = np.zeros(0)
+        self.last_path = np.zeros(0)
+
+    def _update(self, t: float, ell: np.ndarray, z: float) -> np.ndarray:
+        self._buf.append(t, ell, z)
+        lk = self._buf.likelihood
+        n = lk.shape[0]
+        ts = self._buf.t
+        gaps = np.maximum(1.0, np.round(np.diff(ts) / self.step_dt)) if self.step_dt is not None else np.ones(n - 1)
+        w = np.ones(n)
+        c0 = np.full(n, self.prior_strength * self._prior[0] / n)
+        c1 = np.full(n, self.prior_strength * self._prior[1] / n)
+        prev = self._path  # its last n - 1 steps are this window's first ones
+        xr = np.empty(n)
+        if prev.size == 0:
+            xr[:] = self._prior[0]
+        else:
+            xr[: n - 1] = prev[prev.size - (n - 1) :]
+            xr[n - 1] = prev[-1]
+        sol = _solve(np.ascontiguousarray(lk[:, 0]), np.ascontiguousarray(lk[:, 1]), w, self.delta_max * gaps,
+                     c0, c1, xr, self.tol, 100)
+        self._path = sol.x
+        self.last_path = sol.x
+        p0 = float(sol.x[-1])
+        return np.array([p0, 1.0 - p0])

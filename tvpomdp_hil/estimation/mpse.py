@@ -1,117 +1,84 @@
 """MPSE: Memory Prioritized State Estimation of a drifting outcome distribution ``p_t`` (``T_t = p_t[0]``).
 
-One decision step at a time (time ``t`` in s, likelihood vector ``l`` and score ``z``, see
-:mod:`tvpomdp_hil.estimation.base`):
+The paper's rule, one decision step at a time (time ``t`` in s, likelihood vector ``l`` and score
+``z``, see :mod:`tvpomdp_hil.estimation.base`):
 
 1. keep the window of the last ``window`` steps;
 2. score each window sample ``i`` at the current time ``t`` (the newest sample is at ``t``):
 
    * autocorrelation ``A_i = rho(n - 1 - i)``: the sample autocorrelation of the window's ``z`` series at
-     the sample's lag *in decision steps* (number of observations back), ``rho(m) = acov(m) / acov(0)``
-     with the window mean removed, computed for all lags at once by one ``np.correlate``;
-   * recency ``R_i = 1 / (t - t_i + eps)`` with ``t - t_i`` in s;
+     the sample's lag in observations, ``rho(m) = acov(m) / acov(0)`` with the window mean removed
+     (the paper's formula), all lags at once by one ``np.correlate``;
+   * recency ``R_i = 1 / (age_i + eps)``, ``age_i`` in decision steps (``(t - t_i) / step_dt``);
    * deviation ``D_i = |z_i - mean(z)|`` over the window;
 
-3. combine ``w_i = w_a A_i + w_r R_i + w_d D_i`` (each term normalised, all ``>= 0``; all three
-   mixing weights 0 means equal weights);
-4. estimate, in one of two modes (``MPSEParams.mode``):
+3. combine ``w_i = w_a A_i + w_r R_i + w_d D_i`` (each term normalised over the window, all ``>= 0``);
+4. ``p_t = argmax sum_i w_i log(l_i . p) + pseudo-counts`` over the simplex within
+   ``|p - p_{t-1}| <= delta_max * steps`` around the previous *estimate* (``steps`` = decision steps
+   since the last update, :func:`elapsed_steps`), by EM whose M-step is the exact solver
+   (:mod:`tvpomdp_hil.estimation.em`), warm-started at ``p_{t-1}``. The first ``warmup`` (5) updates
+   have no box, so after them every reported estimate keeps ``|T_t - T_{t-1}| <= delta_max * steps``
+   (``tests/test_estimators.py`` proves it over random evidence with hypothesis).
 
-   * ``"joint"`` (default, ``mpse``): the paper's constraint is on the *true* ``T``,
-     ``|T_t - T_{t-1}| <= delta_max``. So estimate the window's whole path jointly (Ornik & Topcu's
-     rate-bounded MLE with MPSE's weights): ``max sum_i w_i log(T_i l_i0 + (1 - T_i) l_i1)`` subject to
-     ``|T_{i+1} - T_i| <= delta_max * (steps between i and i+1)`` and ``0 <= T_i <= 1``, and report
-     ``T_t`` = the newest point of the optimal path. Concave; solved exactly by a primal-dual interior
-     point on the tridiagonal KKT system (:mod:`tvpomdp_hil.estimation.joint`), warm-started from the
-     previous path shifted by one. Pseudo-counts are spread over the steps in proportion to ``w``
-     (so ``delta_max = 0`` gives the anchored form's unbounded weighted MLE of the window). No
-     warm-up is needed (there is no anchor at the prior). ``k > 2`` falls back to ``"anchored"``.
-   * ``"anchored"`` (``mpse-anchored``, the paper's literal one-step form): ``p_t = argmax sum_i w_i
-     log(l_i . p)`` over the simplex within ``|p - p_{t-1}| <= delta_max * steps`` around the
-     previous *estimate* (``steps`` = decision steps elapsed since the last update, from ``step_dt``;
-     1 if ``step_dt`` is None), by EM whose M-step is the exact solver
-     (:mod:`tvpomdp_hil.estimation.em`), warm-started at ``p_{t-1}``.
+The rate-bounded *path* fit of the window (Ornik & Topcu) is a different estimator, ``rb-path``
+(:class:`~tvpomdp_hil.estimation.joint.RBPath`): its newest point is not bounded by ``delta_max``
+between updates.
 
-Joint mode: why and what it buys (measured 2026-12-12). Anchoring the box on the previous
-estimate adds lag on noisy evidence: the estimate can only creep ``delta_max`` per step towards a
-noisy target, so it trails a drifting ``T`` (and a window MLE trails by ~``window/2 x slope``). The
-joint path removes both lags: the path may bend at up to ``delta_max`` per step, and its newest
-point is fitted to the newest evidence. The price is variance at the path's end (the last few
-points are fitted to few steps), which shows on constant schedules.
+Decisions and their measured effect. Evidence: the pure-model GPS bench of ``tvpomdp-hil estimate``
+(USV 10 s steps, rover 30 s), run by ``bench/bench_ablation.py``. Defaults chosen on tuning seeds
+0..19 (``--sections tune``), reported on seeds 100..129 (``--sections table,heldout``). MAE per
+scenario usv-s1 / usv-s2 / rover-s1 / rover-s2 / rover-s3 and the mean:
 
-* Defaults (one set, every vehicle and schedule, not tuned per scenario): the best mean MAE over
-  the ten synthetic cells of a grid on tuning seeds 0..19 (``bench/bench_mpse.py --sections
-  gridjoint``: window 10/20/40/75 x weights (0,0,0), (0,1,0), (0,1,0.5), (1,1,1) x eps 2/8 s):
-  window 20 with equal weights, all 0.199 / tv 0.218. Windows 40 and 75 tie (0.199); recency
-  ``w_r=1, eps=8`` is within noise (0.201); ``eps=2`` recency 0.206; the deviation score (0.218-0.225)
-  and all three scores (0.238-0.250) are worse: concentrated weight makes the path's end noisier.
-  So on this evidence the memory prioritisation adds nothing on top of the joint rate-bounded fit.
-* Synthetic table, 40 reporting seeds 100..139 (``bench/bench_mpse.py --sections table``), mean MAE
-  all / tv: mpse (joint) 0.201 / 0.228, mpse-anchored 0.205 / 0.245, window 0.201 / 0.231,
-  discounted 0.204 / 0.237, bocpd 0.227 / 0.241, classical 0.216 / 0.278.
-* Pure-model GPS bench, 30 seeds each (``tvpomdp-hil estimate --vehicle V --schedule S --seeds 30``),
-  MAE: usv-s1 mpse 0.118 (anchored 0.136, classical 0.073, window 0.086); usv-s2 mpse 0.141
-  (anchored 0.283, window 0.152, bocpd 0.159); rover-s1 mpse 0.125 (anchored 0.103, classical
-  0.124); rover-s2 mpse 0.160 (anchored 0.252, bocpd 0.130, discounted 0.137, window 0.138); rover-s3
-  mpse 0.328 (anchored 0.411, discounted 0.356). Mean over the five: mpse 0.174, window 0.179,
-  discounted 0.179, bocpd 0.192, classical 0.198, anchored 0.237.
-* Where MPSE (joint) wins: schedules that move fast, at up to ``delta_max`` per step -- usv-s2's
-  linear drift (best of all on the GPS bench; on the synthetic one window is 0.005-0.012 better),
-  rover-s3's sigmoid rise and sharp fall (best by 0.02-0.08 on both benches), the rising and
-  sinusoid controls (tied best with window). It beats the anchored
-  form on every drifting schedule except synthetic rover-s2.
-* Where it loses: constant ``T`` (usv-s1, rover-s1): the cumulative/classical MLE and the
-  discounted one average far more steps; the joint path's free end costs 0.02-0.04 MAE, and the
-  anchored form (which barely moves once settled) is better there too. The exponential decay
-  ``T = 0.9 exp(-0.05 t)`` (rover-s2): steep early then flat; bocpd, discounted and window are
-  better by 0.02-0.03. MPSE never uses anything but ``delta_max`` to smooth; when ``T`` moves
-  slower than the bound, a method with a longer memory wins.
-
-Update time (``bench/bench_mpse.py --sections timing``, machine under load 6-9 on 2 cores, so CPU
-thread time is the meaningful figure; wall time p90 was 2.5-20 ms from preemption): joint mode
-0.75-1.2 ms CPU median, p90 1.1-1.9 ms, with a 20- or 50-step window (about 10 interior-point
-iterations, each one tridiagonal factorisation and two solves); anchored mode 45-75 us wall median,
-p90 <= 132 us, with a 200-step window. One update per 10-30 s decision step either way.
-
-Anchored mode: decisions (measured before the joint mode existed; these are ``mpse-anchored``'s
-settings, :data:`ANCHORED_DEFAULTS`). Measured with ``bench/bench_mpse.py``: synthetic evidence from the paper's five
-scenarios at 2 and 4 deg sensor noise, 75 steps over 20 s. Figures are mean MAE over the ten cells
-("all") and over the six drifting cells ("tv"), 40 seeds not used for selection:
-
-* **Negative autocorrelations** would give negative weights. Those make the objective non-concave,
-  and unbounded where a box touches 0. ``negative="clip"`` (default) uses ``max(rho, 0)``; ``"abs"``
-  uses ``|rho|``; ``"shift"`` uses ``(1 + rho) / 2``. All three keep every weight >= 0. Measured with
-  all three scores on (``w=(1,1,1)``), all / tv: clip 0.218 / 0.233, abs 0.220 / 0.222, shift
-  0.221 / 0.221. The differences are within noise overall; ``abs`` and ``shift`` trade the constant
-  cells for the drifting ones. With the shipped weights (``w_a=0``) the choice has no effect.
+* **Negative autocorrelations** would give negative weights, which make the objective non-concave and
+  unbounded where a box touches 0, so the literal formula cannot be run as written.
+  ``negative="shift"`` (default) uses ``(1 + rho) / 2``; ``"clip"`` uses ``max(rho, 0)``, ``"abs"``
+  ``|rho|``. Clip gives the newest sample ``rho(0) = 1`` and the rest noise; shift keeps every sample
+  near 1/2 when ``z`` is uncorrelated (constant ``T``) and lowers the old ones when it drifts.
+  Shipped settings with clip: mean 0.2037; with shift: 0.1919.
 * **Scaling.** The estimate does not change when all weights are scaled together, so only the
-  *relative* size of the three terms matters. ``normalise="sum"`` (default) divides each term by its
-  window sum before mixing, so ``w_a : w_r : w_d`` is each term's share of the total weight.
-  ``"max"`` divides by the window maximum. ``"none"`` is the paper's formula as written. With
-  ``eps = 1e-3`` the raw ``R`` of the newest sample (``1/eps``) swamps everything else: all 0.282,
-  tv 0.375, against 0.218 / 0.233 sum-normalised. With ``eps = 2 s`` the raw terms happen to have
-  similar sizes, and raw does as well as normalised (0.212 / 0.227; max: 0.217 / 0.222). Sum
-  normalisation is shipped because it makes ``w_a : w_r : w_d`` mean the same thing whatever
-  ``eps`` and the units of ``z`` are.
-* **Why the weights must stay spread.** Once the box binds, the estimate moves by at most
-  ``delta_max`` towards the weighted-MLE target each step. It therefore follows the target's
-  *median* with a gain of about ``delta_max / sd(target)``. A target that a few samples dominate is
-  noisy, and the estimate then lags and random-walks. This is why concentrating the weight hurts:
-  raw recency, or autocorrelation alone (``w=(1,0,0)``: all 0.258 vs 0.205).
-* **Deviation score.** ``|z_i - mean(z)|`` upweights the minority outcome, which pulls the estimate
-  towards 0.5. That helps on the drifting schedules, where the estimate lags a falling ``T``
-  (``w=(0,1,0.5)``: tv 0.219 vs 0.245). It costs on the constant ones (all 0.219 vs 0.205).
+  relative size of the three terms matters. ``normalise="sum"`` (default) divides each term by its
+  window sum, so ``w_a : w_r : w_d`` is each term's share of the total weight; ``"none"`` is the
+  paper's formula as written, where the raw sizes of the terms set their shares.
 * **Warm-up and pseudo-counts (our additions; the paper has neither).** The rate bound limits how
-  fast the true ``T_t`` moves, not how wrong the prior guess is. From a 0.5 prior, a bounded
-  estimate needs 25 steps to reach a true 1.0. ``warmup=5`` leaves the first 5 updates unbounded.
-  ``prior_strength=2`` adds Dirichlet pseudo-counts (the same Beta(1,1) the baselines get), so that a
-  few soft observations do not put the target on a vertex. The paper's scheme (both off) gives all
-  0.234, tv 0.300, worse than the classical MLE's tv 0.278. The shipped settings give 0.205 / 0.245.
-* **Defaults** (now :data:`ANCHORED_DEFAULTS`), one set for every vehicle and schedule. They are the best by
-  mean MAE over the ten cells of a grid on 20 separate tuning seeds (window, three weights, eps,
-  warm-up, pseudo-counts): window 20, recency only (``w_r=1, w_a=w_d=0``), eps 2 s, warm-up 5,
-  pseudo-counts 2. They were not tuned per scenario. Uniform weights within the same box come
-  within noise of them (all 0.206): on this evidence the memory prioritisation adds little beyond
-  the window and the rate bound.
+  fast the true ``T_t`` moves, not how wrong the prior guess is: from a 0.5 prior a bounded estimate
+  needs 25 steps to reach 1.0. ``warmup=5`` leaves the first 5 updates unbounded; alone it hurts
+  (0.1993 -> 0.2143: 5 soft observations put the estimate near a vertex, which the box then keeps for
+  many steps). ``prior_strength=2`` (the same Beta(1,1) the baselines get) fixes that (0.1952).
+* **Defaults** (one set for every vehicle and schedule, not tuned per scenario): window 30,
+  ``w_a=0.5`` (shift), ``w_r=1``, ``eps=3`` steps, ``w_d=0.3``, warm-up 5, pseudo-counts 2. Chosen
+  from 193 settings (window 20..80, eps 1..30 steps, ``w_a`` 0/0.5/1 clip or shift, ``w_d`` 0..0.5)
+  by the largest regret against the target (the classical MLE on a constant schedule, the best
+  other estimator on a drifting one); the brief asks for all three scores to be non-zero, and the
+  best setting with ``w_a = 0`` (window 40, eps 3, ``w_d=0.2``: largest regret 0.037) was within
+  noise of the chosen one (0.043) on the tuning seeds.
+* **Ablation** on the reporting seeds, one change at a time from the shipped default (mean MAE):
+  shipped 0.1919; without autocorrelation 0.1910; without recency 0.1995; without deviation 0.1981;
+  equal weights 0.1966; window 80 0.1959. References: rb-path 0.1810, window 0.1835, discounted
+  0.1854, bocpd 0.1991, classical 0.2021, adwin 0.2021.
+* **What the scores do.** Deviation ``|z_i - mean z|`` upweights the minority outcome, pulling the
+  estimate towards 0.5: it helps where ``T`` falls (usv-s2 0.1945 -> 0.1731) and costs where ``T`` is
+  high and constant (rover-s1 0.1365 -> 0.1708), and on the held-out schedules (mean 0.1478 without
+  it, 0.1513 with it). Removing recency (autocorrelation and deviation left) costs on usv-s1
+  (+0.025) and rover-s1 (+0.055) and helps on rover-s2 (-0.016). The autocorrelation of ``z`` is
+  noise at these window lengths (``--sections acf``): in 30-step windows ``rho(1)`` has mean
+  -0.023 and sd 0.18 on usv-s2's drift, 0.010 and 0.20 on usv-s1's constant ``T``; only rover-s3's
+  fast rise and fall shows some (0.157, sd 0.21). So it cannot tell a drifting ``T`` from a constant
+  one, and removing it changes the mean MAE by less than the seed noise (0.1919 -> 0.1910).
+* **Goal not reached.** With one set of defaults MPSE is not within 0.01 MAE of the classical MLE on
+  the constant schedules (usv-s1 +0.011, rover-s1 +0.042) nor of the best other estimator on the
+  drifting ones (usv-s2 +0.029 vs rb-path, rover-s2 +0.003 vs bocpd, rover-s3 +0.053 vs rb-path).
+  Why: constant ``T`` wants the longest memory and drift a short one, and none of the three scores
+  detects which case holds (see above); the box around the previous estimate adds lag when ``T``
+  moves at close to ``delta_max`` per step, and cannot follow rover-s3's fall, which is faster than
+  ``delta_max``. No grid setting came within 0.03 on every scenario on the tuning seeds.
+* **Held-out schedules** (written after the defaults were chosen, ``HELDOUT`` in ``bench/bench_ablation.py``:
+  USV sinusoid, USV ramp up then hold, USV step down, rover half sinusoid, rover ramp down then
+  hold, rover step up; seeds 100..129), mean MAE: mpse 0.1513, window 0.1370, discounted 0.1391,
+  rb-path 0.1418, bocpd 0.1466, classical 0.1608, adwin 0.1608. MPSE is best on none of the six;
+  its gap to the best is 0.010 (rover-ramp-hold) to 0.053 (rover-step, which moves faster than
+  ``delta_max``).
+* **Update time** (``bench/bench_mpse.py --sections timing``, machine load ~13 on 2 cores): shipped
+  defaults 127 us CPU median, p90 213 us (EM); ``method="newton"`` 91 us.
 * **EM vs exact optimum.** With 10 warm-started EM iterations the MAE matches that of the exact 1-D
   Newton optimum (``method="newton"``) to the third decimal.
 """
@@ -127,11 +94,8 @@ import numpy as np
 from tvpomdp_hil.estimation.base import Estimator, WindowBuffer
 from tvpomdp_hil.estimation.em import maximise_weighted_mixture
 from tvpomdp_hil.estimation.errors import EstimationInputError
-from tvpomdp_hil.estimation.joint import _solve as _joint_solve
 
-__all__ = ["ANCHORED_DEFAULTS", "MPSE", "MPSEAnchored", "MPSEParams", "mpse_weights"]
-
-_MODES = ("joint", "anchored")
+__all__ = ["MPSE", "MPSEParams", "elapsed_steps", "mpse_weights"]
 
 _NEGATIVE = ("clip", "abs", "shift")
 _NORMALISE = ("sum", "max", "none")
@@ -139,41 +103,33 @@ _NORMALISE = ("sum", "max", "none")
 
 @dataclass(frozen=True)
 class MPSEParams:
-    """MPSE settings.
+    """MPSE settings (defaults: the shipped ones, chosen on tuning seeds; module docstring).
 
     Attributes:
-        mode: ``"joint"`` -- maximise the weighted likelihood over the window's whole path
-            ``T_i`` under ``|T_{i+1} - T_i| <= delta_max * steps`` and report its newest point
-            (:mod:`tvpomdp_hil.estimation.joint`); ``"anchored"`` -- the paper's one-step form, the box
-            ``|p_t - p_{t-1}| <= delta_max * steps`` around the previous *estimate*. ``k > 2`` always
-            runs ``"anchored"`` (the path solver is for ``k = 2``).
         delta_max: bound on ``|p_t - p_{t-1}|`` per decision step (probability units).
         window: number of recent decision steps kept.
         w_a, w_r, w_d: mixing weights of the autocorrelation, recency and deviation scores (>= 0).
-        eps: recency offset in s (``R = 1/(t - t_i + eps)``); with ``normalise="sum"`` it sets how
-            fast recency decays relative to the newest sample (half weight at ``t - t_i = eps``).
+        eps: recency offset in decision steps (``R = 1/(age_i + eps)``, ``age_i = (t - t_i) / step_dt``,
+            or the number of updates back without ``step_dt``); with ``normalise="sum"`` it sets
+            how fast recency decays relative to the newest sample (half weight at ``age_i = eps``).
         negative: treatment of negative autocorrelations: ``"clip"``, ``"abs"`` or ``"shift"``.
-        normalise: per-term scaling before mixing: ``"sum"``, ``"max"`` or ``"none"``.
+        normalise: per-term scaling before mixing: ``"sum"``, ``"max"`` or ``"none"`` (the paper's).
         step_dt: decision step in s used to count elapsed steps (None: each update is one step).
         em_iters, em_tol: EM iteration cap and tolerance per update (warm-started).
         method: ``"em"`` or ``"newton"`` (``k = 2``: same optimum, found by 1-D Newton).
-        joint_tol: interior-point tolerance of the joint mode (duality gap per constraint); 1e-11
-            puts the path within ~1e-6 of the exact optimum (see :mod:`~tvpomdp_hil.estimation.joint`).
-        warmup: number of first updates without the rate box (anchored mode only: the joint path
-            has no anchor at the prior, so it needs no warm-up). The bound constrains how fast the
+        warmup: number of first updates without the rate box. The bound constrains how fast the
             true ``T_t`` moves, not how wrong the prior guess may be; 0 is the paper's scheme.
         prior_strength: Dirichlet pseudo-counts ``prior_strength * prior`` added to the expected
             counts (the weights are rescaled to sum to the window length first); 0 is the paper's.
     """
 
     delta_max: float = 0.02
-    mode: str = "joint"
-    window: int = 20
-    w_a: float = 0.0
-    w_r: float = 0.0
-    w_d: float = 0.0
-    eps: float = 2.0
-    negative: str = "clip"
+    window: int = 30
+    w_a: float = 0.5
+    w_r: float = 1.0
+    w_d: float = 0.3
+    eps: float = 3.0
+    negative: str = "shift"
     normalise: str = "sum"
     step_dt: float | None = None
     em_iters: int = 10
@@ -181,7 +137,6 @@ class MPSEParams:
     method: str = "em"
     warmup: int = 5
     prior_strength: float = 2.0
-    joint_tol: float = 1e-11
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> EstimationInputError:
@@ -192,7 +147,7 @@ class MPSEParams:
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise bad(name, "must be a finite number >= 0")
         if not (isinstance(self.eps, int | float) and math.isfinite(self.eps) and self.eps > 0.0):
-            raise bad("eps", "must be a finite number > 0 (s)")
+            raise bad("eps", "must be a finite number > 0 (decision steps)")
         if not (isinstance(self.window, int) and self.window >= 2):
             raise bad("window", "must be an integer >= 2")
         if self.negative not in _NEGATIVE:
@@ -209,19 +164,17 @@ class MPSEParams:
             raise bad("warmup", "must be an integer >= 0")
         if self.method not in ("em", "newton"):
             raise bad("method", "must be 'em' or 'newton'")
-        if self.mode not in _MODES:
-            raise bad("mode", f"must be one of {_MODES}")
-        if not (isinstance(self.joint_tol, int | float) and math.isfinite(self.joint_tol) and self.joint_tol > 0.0):
-            raise bad("joint_tol", "must be a finite number > 0")
 
 
-#: The anchored (paper's literal one-step) form with the settings tuned for it (registry ``mpse-anchored``).
-ANCHORED_DEFAULTS: dict[str, object] = {"mode": "anchored", "window": 20, "w_a": 0.0, "w_r": 1.0, "w_d": 0.0,
-                                        "eps": 2.0, "warmup": 5, "prior_strength": 2.0}
+def elapsed_steps(t: float, t_last: float | None, step_dt: float | None) -> int:
+    """Decision steps between two updates: ``max(1, round((t - t_last) / step_dt))``; 1 without ``step_dt``."""
+    if step_dt is None or t_last is None:
+        return 1
+    return max(1, int(round((t - t_last) / step_dt)))
 
 
 def mpse_weights(t: float, ts: np.ndarray, z: np.ndarray, params: MPSEParams) -> np.ndarray:
-    """Combined MPSE weights ``w_a A + w_r R + w_d D`` of the window samples at current time ``t``."""
+    """Combined MPSE weights ``w_a A + w_r R + w_d D`` of the window samples at current time ``t`` (s)."""
     n = z.size
     zc = z - z.mean()
     var = float(zc @ zc)
@@ -240,7 +193,11 @@ def mpse_weights(t: float, ts: np.ndarray, z: np.ndarray, params: MPSEParams) ->
             a = 0.5 * (1.0 + a)
     else:
         a = None
-    r = 1.0 / (t - ts + params.eps) if params.w_r > 0.0 else None
+    if params.w_r > 0.0:
+        age = (t - ts) / params.step_dt if params.step_dt is not None else np.arange(n - 1, -1, -1, dtype=float)
+        r = 1.0 / (age + params.eps)
+    else:
+        r = None
     d = np.abs(zc) if params.w_d > 0.0 else None
     w = np.zeros(n)
     for term, coef in ((a, params.w_a), (r, params.w_r), (d, params.w_d)):
@@ -262,13 +219,13 @@ def mpse_weights(t: float, ts: np.ndarray, z: np.ndarray, params: MPSEParams) ->
 
 
 class MPSE(Estimator):
-    """Memory Prioritized State Estimation (module docstring): weighted window MLE under a rate bound."""
+    """Memory Prioritized State Estimation (module docstring): the score-weighted window MLE in the
+    box ``|p_t - p_{t-1}| <= delta_max * steps`` around the previous estimate."""
 
     name: ClassVar[str] = "mpse"
-    _base: ClassVar[dict[str, object]] = {}
 
     def __init__(self, prior: object = (0.5, 0.5), params: MPSEParams | None = None, **overrides: object) -> None:
-        base = params if params is not None else MPSEParams(**self._base)  # type: ignore[arg-type]
+        base = params if params is not None else MPSEParams()
         try:
             self.params = replace(base, **overrides)  # type: ignore[arg-type]
         except TypeError as exc:
@@ -280,22 +237,21 @@ class MPSE(Estimator):
         self.last_weights = np.zeros(0)
         self._n_updates = 0
         self._pseudo = self.params.prior_strength * self._prior if self.params.prior_strength > 0 else None
-        self._path = np.zeros(0)  # joint mode: the last optimal path (oldest first)
-        self.last_path = np.zeros(0)
+
+    @property
+    def bounded(self) -> bool:
+        """True once the warm-up is over: from the next update on, the rate box applies."""
+        return self._n_updates >= self.params.warmup
 
     def _update(self, t: float, ell: np.ndarray, z: float) -> np.ndarray:
         prm = self.params
-        steps = 1
-        if prm.step_dt is not None and self._t_last is not None:
-            steps = max(1, int(round((t - self._t_last) / prm.step_dt)))
+        steps = elapsed_steps(t, self._t_last, prm.step_dt)
         self._buf.append(t, ell, z)
         w = mpse_weights(t, self._buf.t, self._buf.z, prm)
         self.last_weights = w
         if self._pseudo is not None:
             w = w * (w.size / float(w.sum()))
         self._n_updates += 1
-        if prm.mode == "joint" and self.k == 2:
-            return self._joint(w)
         delta = prm.delta_max * steps if self._n_updates > prm.warmup else math.inf
         return maximise_weighted_mixture(
             self._buf.likelihood,
@@ -307,40 +263,3 @@ class MPSE(Estimator):
             tol=prm.em_tol,
             method=prm.method,
         )
-
-    def _joint(self, w: np.ndarray) -> np.ndarray:
-        prm = self.params
-        lk = self._buf.likelihood
-        n = w.size
-        ts = self._buf.t
-        if prm.step_dt is not None:
-            gaps = np.maximum(1.0, np.round(np.diff(ts) / prm.step_dt))
-        else:
-            gaps = np.ones(n - 1)
-        d = prm.delta_max * gaps
-        if self._pseudo is not None:
-            share = w / float(w.sum())
-            c0, c1 = self._pseudo[0] * share, self._pseudo[1] * share
-        else:
-            c0 = c1 = np.zeros(n)
-        # warm start / tie-break: the previous path shifted by one, the new step at its newest value
-        prev = self._path  # n - 1 <= prev.size <= n: its last n - 1 steps are this window's first ones
-        xr = np.empty(n)
-        if prev.size == 0:
-            xr[:] = self._prior[0]
-        else:
-            xr[: n - 1] = prev[prev.size - (n - 1) :]
-            xr[n - 1] = prev[-1]
-        sol = _joint_solve(np.ascontiguousarray(lk[:, 0]), np.ascontiguousarray(lk[:, 1]), w, d, c0, c1, xr,
-                           prm.joint_tol, 100)
-        self._path = sol.x
-        self.last_path = sol.x
-        p0 = float(sol.x[-1])
-        return np.array([p0, 1.0 - p0])
-
-
-class MPSEAnchored(MPSE):
-    """MPSE in the paper's literal one-step form (``mode="anchored"``) with its own tuned defaults."""
-
-    name: ClassVar[str] = "mpse-anchored"
-    _base: ClassVar[dict[str, object]] = ANCHORED_DEFAULTS
