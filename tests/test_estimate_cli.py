@@ -30,8 +30,12 @@ def test_json_output_has_every_estimator() -> None:
 
     assert set(res["estimators"]) == {n for n, c in ESTIMATORS.items() if not getattr(c, "needs_truth", False)}
     assert "oracle" not in res["estimators"]  # it reads the simulator's truth, not the bench's evidence
-    for e in res["estimators"].values():
-        assert 0.0 <= e["mae_mean"] <= 1.0
+    # "nominal" stays at the 0.5 prior; T_t >= 0.5 on these 12 steps, so its MAE is 0.5 - mean(1 - T_t)
+    stuck = res["estimators"]["nominal"]["mae_mean"]
+    assert stuck == pytest.approx(0.5 - res["evidence"]["expected_deviated_fraction"], abs=1e-9)
+    for name, e in res["estimators"].items():
+        if name != "nominal":  # learning from the evidence must beat it: measured 0.43-0.50 of it
+            assert e["mae_mean"] <= 0.6 * stuck, (name, e["mae_mean"], stuck)
         assert e["mae_ci95"] >= 0.0 and math.isfinite(e["mae_ci95"])
         assert len(e["mae_per_seed"]) == 3
     assert res["steps"] == 12 and res["seeds"] == 3 and res["schedule"] == "usv-s2"
@@ -126,6 +130,9 @@ def test_paper_scenarios_full_bench() -> None:
         p = run_cli("--vehicle", vehicle, "--schedule", sched, "--seeds", "5", "--json", timeout=300)
         assert p.returncode == 0, p.stderr
         res = json.loads(p.stdout)
+        stuck = res["estimators"]["nominal"]["mae_mean"]  # T-hat fixed at the prior
+        # MPSE must beat it over the whole schedule (measured: 0.75x on usv-s2, 0.91x on rover-s2)
+        assert res["estimators"]["mpse"]["mae_mean"] <= (0.85 if vehicle == "usv" else 0.97) * stuck, res["estimators"]
         assert all(0.0 < e["mae_mean"] < 0.5 for e in res["estimators"].values())
 
 
