@@ -54,7 +54,7 @@ from tvpomdp_hil.proxy.testing import ProxyProcess  # noqa: E402
 CLI = str(Path(sys.executable).parent / "tvpomdp-hil")
 GPS_RAW_INT = 24
 HEARTBEAT = 0
-COMPLETED = ("time limit", "goal reached")
+COMPLETED = ("time limit", "controller judged the goal reached")
 """End reasons of a mission that ran to its end."""
 SAFE_ENDS = ("pilot took over", "disarmed")
 """Documented early ends (README, "What the controller does when things go wrong")."""

@@ -70,6 +70,11 @@ def test_5hz_gps_streamed_at_10hz_flies_with_repeats_and_no_rejects(tmp_path: Pa
     assert s["decisions"] >= 5 and s["waypoints_reached"] >= 5
     r = replay(log)
     assert (r["fixes"], r["fixes_repeated"], r["fixes_rejected"]) == (s["fixes"], s["fixes_repeated"], 0)
+    # the evidence works from the 5 Hz fix times: the steps stay usable (about half the fixes of 10 Hz)
+    est = [r.data for r in LogReader(log, topics=[topics.ESTIMATE]).read_all()]
+    usable = [e for e in est if e.get("usable")]
+    assert len(usable) >= len(est) - 2 and all(e["n_fixes"] <= 51 for e in usable)  # 10 s x 5 Hz + 1: no repeat fed
+    assert max(e["n_fixes"] for e in usable) >= 40
 
 
 @pytest.mark.slow
@@ -173,3 +178,34 @@ def test_57600_baud_radio(tmp_path: Path) -> None:
     assert down["radio_delay_ms_total"] > 0 and down["radio_queue_max_bytes"] > 500  # the radio did queue
     assert s["end_reason"].startswith("time limit"), s["end_reason"]
     assert s["fixes_rejected"] == 0 and s["decisions"] >= 4 and s["waypoints_reached"] >= 5
+
+
+def test_summary_says_how_the_mission_ended_and_where_the_truth_was_in_one_voice() -> None:
+    from tvpomdp_hil.commands._common import format_summary
+
+    base = {"mae": 0.1, "waypoints_reached": 5, "waypoints_total": 5, "cost": 50.0, "decisions": 5, "fixes": 209,
+            "fixes_rejected": 0, "fixes_repeated": 207, "fix_rate_hz": 5.0, "duration_s": 41.6, "goal_radius_m": 3.0,
+            "scored_on": "truth"}
+    outside = format_summary({**base, "goal_reached": False, "goal_distance_m": 3.1})
+    assert "true position 3.1 m from the goal at the end, outside the 3 m radius" in outside
+    assert "goal reached" not in outside and " no" not in outside
+    inside = format_summary({**base, "goal_reached": True, "goal_distance_m": 1.7})
+    assert "true position 1.7 m from the goal at the end, inside the 3 m radius" in inside
+    assert "209 accepted at 5.0 Hz, 207 repeated, 0 rejected" in inside
+    est = format_summary({**base, "scored_on": "estimate", "goal_reached": False, "goal_distance_m": 4.0})
+    assert "estimated position 4.0 m from the goal at the end, outside the 3 m radius" in est
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_arming_is_retried_until_an_ardupilot_like_boot_allows_it(tmp_path: Path) -> None:
+    """``--boot ardupilot``: arming is refused until ~42 s after boot, as on the real SITL (~30 s)."""
+    log = tmp_path / "slowboot.mcap"
+    with SitlProcess(["--scenario", "usv-s2", "--lockstep", "--boot", "ardupilot"]) as sitl:
+        s = fly(sitl, log, 30)
+    evs = events(log)
+    kinds = [e["kind"] for e in evs]
+    retries = [e["message"] for e in evs if e["kind"] == "arm_retry"]
+    assert retries and all("arming refused" in m for m in retries), kinds
+    assert kinds.index("mission_start") > kinds.index("arm_retry")
+    assert s["end_reason"].startswith("time limit") and s["decisions"] >= 2
