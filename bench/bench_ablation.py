@@ -273,13 +273,15 @@ def main() -> None:
         for sc in PAPER:
             _RUNS[sc] = gps_runs(sc, report)
         res = evaluate(ablation_rows(), PAPER, args.jobs)
-        print_table(f"ablation, paper scenarios, seeds {report.start}..{report.stop - 1}", res, PAPER)
+        print_table(f"ablation, paper scenarios, seeds {report.start}..{report.stop - 1} (defaults tuned on seeds "
+                    f"{TUNE_SEEDS.start}..{TUNE_SEEDS.stop - 1})", res, PAPER)
     if "heldout" in sections and HELDOUT:
         names = tuple(HELDOUT)
         for sc in names:
             _RUNS[sc] = gps_runs(sc, report)
         res = evaluate(ablation_rows(), names, args.jobs)
-        print_table(f"held-out schedules, seeds {report.start}..{report.stop - 1}", res, names)
+        print_table(f"held-out schedules (written after the defaults were chosen), seeds {report.start}.."
+                    f"{report.stop - 1}", res, names)
 
 
 if __name__ == "__main__":

@@ -175,6 +175,15 @@ def test_mpse_defaults_keep_the_rate_bound_after_warmup(rows, delta: float, wind
         prev = p
 
 
+def test_rate_bounded_estimators_take_the_decision_step() -> None:
+    from tvpomdp_hil.estimation import takes_step_dt
+
+    assert takes_step_dt("mpse") and takes_step_dt("rb-path")
+    assert not any(takes_step_dt(n) for n in ("classical", "window", "discounted", "bocpd", "adwin"))
+    assert make_estimator("rb-path", 0.03, step_dt=10.0).step_dt == 10.0
+    assert make_estimator("rb-path", 0.03).delta_max == 0.03  # the registry hands delta_max on
+
+
 def test_mpse_bound_scales_with_skipped_steps() -> None:
     est = MPSE(delta_max=0.02, step_dt=0.5, warmup=0)
     est.update(0.0, [0.0, 1.0], 0.0)
