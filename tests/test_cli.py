@@ -39,6 +39,8 @@ def test_each_verb_has_help(verb: str) -> None:
         (["run", "--connect", "/dev/does-not-exist,57600", "--vehicle", "usv", "--yes"], "does not exist"),
         (["demo", "--vehicle", "submarine"], "unknown vehicle 'submarine'"),
         (["demo", "--prior-t", "1.5"], "--prior-t"),
+        (["demo", "--duration", "-5"], "--duration"),
+        (["run", "--connect", "tcp:127.0.0.1:9", "--duration", "nan", "--yes"], "--duration"),
         (["replay", __file__], "test_cli.py"),
         (["replay", "/dev/null", "--estimator", "magic"], "magic"),
     ],

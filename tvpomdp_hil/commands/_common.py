@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
@@ -84,6 +85,20 @@ def resolve_vehicle_and_scenario(vehicle: str | None, scenario: str | None) -> t
     sc = load_scenario(scenario)
     profile = load_profile(vehicle or sc.vehicle)
     return profile, sc
+
+
+def add_duration_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="the mission's time limit in s (default: the scenario's)")
+
+
+def mission_duration(args: argparse.Namespace, scenario: Scenario) -> float:
+    """``--duration`` or the scenario's time limit (s); ConfigError unless it is finite and > 0."""
+    if args.duration is None:
+        return scenario.duration_s
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration must be a finite number of seconds > 0, got {args.duration}")
+    return float(args.duration)
 
 
 def mission_for(args: argparse.Namespace, scenario: Scenario, origin: Any = None) -> Mission:

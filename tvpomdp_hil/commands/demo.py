@@ -11,10 +11,12 @@ from typing import TYPE_CHECKING
 from ..errors import TvpomdpError
 from ._common import (
     add_brain_arguments,
+    add_duration_argument,
     add_live_argument,
     brain_settings,
     format_summary,
     live_view,
+    mission_duration,
     resolve_vehicle_and_scenario,
 )
 
@@ -31,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speedup", type=float, default=0.0, metavar="K",
                    help="0 (default): lockstep, as fast as the controller answers and the same on any machine; "
                         "K > 0: the SITL runs K x real time")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="mission time limit (default: scenario's)")
+    add_duration_argument(p)
     p.add_argument("--log", default=None, metavar="PATH", help="MCAP log path (default logs/<time>-...mcap)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="sign the link (SITL and controller)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -49,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
 
     profile, scenario = resolve_vehicle_and_scenario(args.vehicle, args.scenario)
     settings = brain_settings(args)
-    duration = args.duration or scenario.duration_s
+    duration = mission_duration(args, scenario)
     lockstep = args.speedup <= 0
     sitl_args = ["--vehicle", profile.source, "--scenario", scenario.source, "--seed", str(args.seed),
                  "--max-wall-s", "1800"]

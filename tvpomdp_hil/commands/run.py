@@ -11,10 +11,12 @@ from typing import Any
 from ..errors import TvpomdpError
 from ._common import (
     add_brain_arguments,
+    add_duration_argument,
     add_live_argument,
     brain_settings,
     format_summary,
     live_view,
+    mission_duration,
     resolve_vehicle_and_scenario,
 )
 
@@ -33,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=None, help="scenario whose built-in mission to fly (default by vehicle)")
     p.add_argument("--mission", default=None, metavar="FILE", help="QGC .plan or WPL 110 .waypoints, relative to home")
     p.add_argument("--log", default=None, metavar="PATH", help="MCAP log path (default logs/<time>-...mcap)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="mission time limit (s)")
+    add_duration_argument(p)
     p.add_argument("--gcs-sysid", type=int, default=255, help="our MAVLink system id (autopilot's MAV_GCS_SYSID)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing: 32-byte key file, 64 hex chars, or a passphrase")
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     with live_view(args.live) as live:
         options = RunOptions(
             connect_url=args.connect,
-            duration_s=args.duration or scenario.duration_s,
+            duration_s=mission_duration(args, scenario),
             brain=settings,
             lockstep=args.lockstep,
             speedup=args.speedup,
