@@ -19,7 +19,7 @@ exceptions (non-zero exit or a traceback on stderr); and the fix ledger:
 
 - *received*: GPS_RAW_INT frames in the log's raw ``/mavlink/in`` channel (the link's tap logs every
   frame that passed CRC, so these are exactly the fixes the controller received);
-- *logged*: ``/fix`` + ``/fix/rejected`` records; every received fix from the first logged one to the
+- *logged*: ``/fix`` + ``/fix/rejected`` + ``/fix/repeated`` records (a duplicated frame is a repeat); every received fix from the first logged one to the
   last logged one must be among them (matched by ``time_usec``), ``missing`` counts those that are
   not; received fixes before that window arrived before arming, those after it during the final
   HOLD (the mission had ended) — both are reported;
@@ -49,6 +49,7 @@ from sitl.testing import SitlProcess  # noqa: E402
 from tvpomdp_hil.mav.dialect import mavlink, new_parser  # noqa: E402
 from tvpomdp_hil.mcaplog import topics  # noqa: E402
 from tvpomdp_hil.mcaplog.reader import LogReader, decode_metadata_value  # noqa: E402
+from tvpomdp_hil.metrics import FIX_REPEATED  # noqa: E402
 from tvpomdp_hil.proxy.testing import ProxyProcess  # noqa: E402
 
 CLI = str(Path(sys.executable).parent / "tvpomdp-hil")
@@ -81,9 +82,10 @@ class FixLedger:
     received: int = 0
     """GPS_RAW_INT frames in /mavlink/in."""
     logged: int = 0
-    """/fix + /fix/rejected records."""
+    """/fix + /fix/rejected + /fix/repeated records."""
     accepted: int = 0
     rejected: int = 0
+    repeated: int = 0
     in_window: int = 0
     """Received fixes between the first and the last logged one (inclusive)."""
     missing: int = 0
@@ -153,7 +155,7 @@ def _msg_id(frame: bytes) -> int:
 
 def fix_ledger(log: Path) -> tuple[FixLedger, dict[str, Any]]:
     """Compare the GPS_RAW_INT frames in ``/mavlink/in`` with ``/fix`` + ``/fix/rejected`` (see module doc)."""
-    reader = LogReader(log, topics=[topics.MAVLINK_IN, topics.FIX, topics.FIX_REJECTED, topics.EVENT,
+    reader = LogReader(log, topics=[topics.MAVLINK_IN, topics.FIX, topics.FIX_REJECTED, FIX_REPEATED, topics.EVENT,
                                     topics.DECISION])
     parser = new_parser()
     raw: list[int] = []  # time_usec of each GPS_RAW_INT received, in arrival order
@@ -178,13 +180,16 @@ def fix_ledger(log: Path) -> tuple[FixLedger, dict[str, Any]]:
             led.rejected += 1
             logged[int(rec.data["time_usec"])] += 1
             reasons[str(rec.data["reason"]).split("(")[0].strip()] += 1
+        elif rec.topic == FIX_REPEATED:
+            led.repeated += 1
+            logged[int(rec.data["time_usec"])] += 1
         elif rec.topic == topics.EVENT:
             events.append({"kind": rec.data.get("kind"), "t_ns": rec.log_time_ns})
         elif rec.topic == topics.DECISION and t0_ns is None:
             # a decision is logged at its fix's time: that time minus its mission time is the mission's origin
             t0_ns = rec.log_time_ns - round(float(rec.data["t_s"]) * 1e9)
     led.received = len(raw)
-    led.logged = led.accepted + led.rejected
+    led.logged = led.accepted + led.rejected + led.repeated
     led.rejected_reasons = dict(reasons)
     in_log = [i for i, t in enumerate(raw) if t in logged]
     if in_log:

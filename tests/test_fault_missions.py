@@ -57,7 +57,7 @@ def test_mission_under_faults(name: str, workdir: Path) -> None:
     led = r.ledger
     # every fix received between the first and the last logged one is in /fix or /fix/rejected …
     assert led.missing == 0 and led.logged_not_received == 0, ctx
-    assert led.logged == led.in_window == led.accepted + led.rejected, ctx
+    assert led.logged == led.in_window == led.accepted + led.rejected + led.repeated, ctx
     # … and the ones outside that window came before arming or after the loop had ended
     assert led.before_last_t_s is None or led.before_last_t_s < 0.5, ctx
     assert led.after_first_t_s is None or led.after_first_t_s >= DURATION_S - 0.5, ctx
