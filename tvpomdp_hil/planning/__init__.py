@@ -20,32 +20,47 @@ relative to today's leg; a bending track is followed with course offsets, which 
 
 *Progress and "in order".* Only waypoints from ``next_index`` on exist for the planner (those
 behind were reached or missed, as :class:`~tvpomdp_hil.progress.MissionScorer` decides: a passed
-waypoint is missed and the next one becomes the target). A waypoint pays ``reward.waypoint``
-(the goal ``reward.goal``) on the step that *crosses its station* — its ``u`` — forward and whose
-straight segment passes within ``radius_m`` of it (nominal segment, and a quadrature of the
-deviated ones: :func:`~tvpomdp_hil.model.waypoint_crossing_rewards`). "Crossing" is judged on the
-grid rows the move's mass lands in, so it telescopes exactly with the kernels: course offsets
-within ±90° make the row non-decreasing, hence a waypoint is paid at most once along any path, the
-state needs no memory of progress inside the horizon, and loitering near a waypoint earns
-nothing. A missed waypoint does not block the next (the scorer's rule). Rows at or past the goal's
-station are absorbing with value 0. Once the vehicle is past the goal's station without having
-reached it (the goal cannot be skipped) the reference bearing turns to point at the goal
-(:func:`reference_bearing`), so the action set can still reach it.
+waypoint is missed and the next one becomes the target). The window's *near* waypoints are the run
+from ``next_index`` whose stations (their ``u``) rise and lie within a step of the window's far
+edge. A near waypoint pays ``reward.waypoint`` (the goal ``reward.goal``) on the step that *crosses
+its station* forward and whose straight segment passes close to it (nominal segment, and a
+quadrature of the deviated ones: :func:`~tvpomdp_hil.model.waypoint_crossing_rewards`) within
+the aim radius — half the scored radius, at least a cell — so plans pass near the centre, with
+room for the position error the scorer on truth sees. "Crossing" is judged on the grid rows the move's mass
+lands in, so it telescopes exactly with the kernels: course offsets within ±90° make the row
+non-decreasing, hence a waypoint is paid at most once along any path, the state needs no memory of
+progress inside the horizon, and loitering near a waypoint earns nothing. A missed waypoint does not
+block the next (the scorer's rule). Rows at or past the goal's station, when the goal ends the near
+run, are absorbing with value 0. When the run ends at a turn of 90° or more (the next station does
+not rise: a square's corner, an out-and-back), the rows past its last station are absorbing too,
+valued by the terminal value below: the held frame cannot follow such a turn, and backing those
+rows up would make every plan that reaches the turn look worse than dawdling before it. A waypoint
+that is beyond the window is valued by the terminal value alone, whatever the leg's length. Once
+the vehicle is past the target's station without having reached it (the goal, which cannot be
+skipped, or any waypoint within the scorer's radius band before it counts as missed) the reference
+bearing turns to point at the target (:func:`reference_bearing`), so the action set can reach it.
+For the rover on a plain track mission (its reward pays only the goal) each waypoint is worth the
+goal's value to the planner, so reaching it outweighs cutting its corner; the scorer still scores
+the paper's rewards.
 
 *Step rewards.* ``reward.safe_step`` / ``reward.unsafe_step`` for the cell a step ends in (inside
 or outside ``H_safe``; both 0 for the USV).
 
-*Terminal value* at the horizon, and for cells of the padding (mass leaving the window): a
-heuristic value-to-go from the path geometry, with ``L`` the longest step, ``n`` the path length
-left to the goal in steps of ``L`` and ``G(n) = (1−γⁿ)/(1−γ)``:
-``safe_step·G(n) + (unsafe_step − safe_step)·G(outside/L_lat) + Σ_w value_w·γ^(lead_w/L)
-− (waypoint/spacing)·cross_track``. The sum runs over the waypoints (and the goal) still ahead of
-the cell — for the ones near the window, "ahead" is the crossing rule's own test (the cell's row
-is before the station), so a waypoint is never both credited and still expected — with
-``lead_w`` the path length to it; ``outside`` is the distance beyond ``H_safe`` and ``L_lat`` the
-largest sideways component of a step. Padding cells are not backed up (absorbing), so a move that
-leaves the window is valued by the heuristic. It is evaluated on every other cell and
-interpolated, except the crossing indicator.
+*Terminal value* at the horizon, for cells of the padding (mass leaving the window) and for the
+absorbing rows: a value-to-go, with ``L`` the longest step, ``G(n) = (1−γⁿ)/(1−γ)``, ``w₀`` the
+first waypoint still ahead of the cell (the first near one whose station is beyond the cell's row,
+else the first waypoint after the near run) and ``d`` the straight distance from the cell to it:
+``safe_step·G(n) + (unsafe_step − safe_step)·G(outside/L_lat) + γ^(d/L)·C(w₀)
+− (waypoint/spacing)·cross_track``, where ``C(w₀) = Σ_{k≥w₀} value_k γ^((s_k − s_w₀)/L)`` is what the
+waypoints from ``w₀`` on are worth followed along the path (``s`` its length to each), ``n`` is
+``(d + s_goal − s_w₀)/L``, ``cross_track`` the distance to the path from the current leg through
+the leg into the first waypoint after the near run (so a later part of the mission that comes back
+near the window is not mistaken for progress), ``outside`` the distance beyond ``H_safe`` and
+``L_lat`` the largest sideways component of a step. For a corridor mission whose reward pays only
+the goal, ``d`` and ``s`` are replaced by the path length left from the cell's nearest point of the
+path (its waypoints are guidance on the centreline). Padding cells are not backed up (absorbing),
+so a move that leaves the window is valued by this value-to-go. Cross-track and corridor distances
+are evaluated on every other cell and interpolated.
 
 *Time-varying model.* Step ``k`` of the horizon uses ``T_k = clip(T̂ + k·ṡ, 0, 1)``, with ``ṡ``
 the change of ``T̂`` since the previous decision per decision step, clipped to ``±Δmax`` (``Δmax``
