@@ -178,3 +178,16 @@ def test_client_receives_the_logged_records_during_a_sitl_mission(tmp_path: Path
         theirs = [r for r in logged if r[0] == topic]
         assert 0 < len(mine) <= len(theirs) and mine == theirs[len(theirs) - len(mine):], topic
     assert channels["/fix"]["schemaName"] == "foxglove.LocationFix"
+
+
+def test_demo_live_on_a_busy_port_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        out = subprocess.run([CLI, "demo", "--live", str(port), "--no-progress"], capture_output=True, text=True,
+                             timeout=120, cwd=tmp_path)
+    assert out.returncode == 2, out
+    assert f"--live {port}: cannot serve on 127.0.0.1:{port}" in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert not (tmp_path / "logs").exists()  # nothing started: no SITL, no log
