@@ -78,7 +78,7 @@ def topic_counts(path: Path) -> dict[str, int]:
 def test_ardupilot_5hz_gps_at_10hz_is_repeats_not_rejects(tmp_path):
     out = tmp_path / "ardupilot.mcap"
     ctl, s = replay_session(ARDUPILOT, "usv", out)
-    assert ctl.t0_boot_s is not None
+    assert ctl.t0_boot_s is not None and ctl.vehicle.reboots == 0
     assert s["fixes_rejected"] == 0
     # every reading came twice (207 repeats before the fix; here the whole armed part)
     assert s["fixes"] > 150 and abs(s["fixes_repeated"] - s["fixes"]) <= 3
@@ -104,3 +104,5 @@ def test_px4_fixes_without_time_usec_are_timed_by_the_boot_clock(tmp_path):
     assert s["fix_rate_hz"] == pytest.approx(8.0, abs=0.1)
     assert s["decisions"] >= 5  # 30 s steps; the recorded run made 0
     assert ctl.fix_clock.last_t_ns is not None
+    # PX4's boot times step back by a few ms between message types (DISTANCE_SENSOR, ...): no reboot
+    assert ctl.vehicle.reboots == 0
