@@ -52,10 +52,3 @@ def test_zero_time_without_any_vehicle_clock_is_rejected():
     r = c.judge(fix(0))
     assert r.verdict is FixVerdict.REJECT and r.reason == "no timestamp (time_usec 0) and no vehicle clock yet"
 
-
-def test_reset_forgets_the_last_fix():
-    c = FixClock()
-    run(c, fix(50_000_000))
-    assert c.judge(fix(1_000_000)).verdict is FixVerdict.REJECT
-    c.reset()
-    assert c.last_t_ns is None and run(c, fix(1_000_000)) is FixVerdict.NEW

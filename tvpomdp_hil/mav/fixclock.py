@@ -111,9 +111,3 @@ class FixClock:
         self.last_t_ns = timed.t_ns
         self._last_usec = fix.time_usec
         self._last_reading = _reading(fix)
-
-    def reset(self) -> None:
-        """Forget the last fix (the vehicle's boot clock started again, e.g. after a reboot)."""
-        self.last_t_ns = None
-        self._last_usec = None
-        self._last_reading = None
