@@ -203,7 +203,9 @@ def nominal_posterior(likelihood: np.ndarray, prior_nominal: float | np.ndarray)
 class EvidenceConfig:
     """Parameters of the GPS → evidence map (SI units).
 
-    ``gps_sigma_m``/``gps_rate_hz``: fix noise per axis and nominal rate; ``deviation_sigma_rad``,
+    ``gps_sigma_m``/``gps_rate_hz``: fix noise per axis and nominal rate (the rate is only checked:
+    the fit, ``σ_χ`` and the filter use the times of the fixes that arrive, so a 5 Hz receiver
+    simply gives fewer fixes per step and a wider ``σ_χ``); ``deviation_sigma_rad``,
     ``clip_rad``, ``deviation_kind``: the deviation law; ``yaw_rate_max_rad_s``,
     ``heading_gain_per_s`` (None: a pure slew at the rate limit), ``heading_tolerance_rad`` and
     ``settle_margin_s``: the turn transient left out of the fit; ``max_speed_mps``: the jump gate;
