@@ -117,7 +117,9 @@ def gps_runs(name: str, seeds: range) -> list[Run]:
 def score(name: str, params: dict[str, Any], run: Run) -> tuple[float, float]:
     """``(MAE, largest |T̂_t − T̂_{t−1}| / steps after the warm-up)`` of one estimator on one run."""
     kw = {"step_dt": run.step_s} if takes_step_dt(name) else {}
-    est = make_estimator(name, run.delta_max, (0.5, 0.5), **{**kw, **params})
+    params = dict(params)
+    delta = params.pop("delta_max", run.delta_max)  # an ablation row may lift the rate box
+    est = make_estimator(name, delta, (0.5, 0.5), **{**kw, **params})
     warm = est.params.warmup if isinstance(est, MPSE) else 0
     out = np.empty(run.t.size)
     cur = 0.5
@@ -183,6 +185,7 @@ ABLATION: list[tuple[str, dict[str, Any]]] = [
     ("mpse - deviation (w_d = 0)", {"w_d": 0.0}),
     ("mpse, equal weights (w_a = w_r = w_d = 0)", {"w_a": 0.0, "w_r": 0.0, "w_d": 0.0}),
     ("mpse, window 80", {"window": 80}),
+    ("mpse without the rate box (delta_max = 1)", {"delta_max": 1.0}),
 ]
 
 

@@ -26,14 +26,16 @@ between updates.
 
 Decisions and their measured effect. Evidence: the pure-model GPS bench of ``tvpomdp-hil estimate``
 (USV 10 s steps, rover 30 s), run by ``bench/bench_ablation.py``. Defaults chosen on tuning seeds
-0..19 (``--sections tune``), reported on seeds 100..129 (``--sections table,heldout``). MAE per
-scenario usv-s1 / usv-s2 / rover-s1 / rover-s2 / rover-s3 and the mean:
+0..19 (``--sections tune``), reported on seeds 100..129 (``--sections table,heldout``). Figures are
+the mean MAE over the five paper scenarios (usv-s1, usv-s2, rover-s1, rover-s2, rover-s3) unless a
+scenario is named:
 
 * **Negative autocorrelations** would give negative weights, which make the objective non-concave and
   unbounded where a box touches 0, so the literal formula cannot be run as written.
   ``negative="shift"`` (default) uses ``(1 + rho) / 2``; ``"clip"`` uses ``max(rho, 0)``, ``"abs"``
-  ``|rho|``. Clip gives the newest sample ``rho(0) = 1`` and the rest noise; shift keeps every sample
-  near 1/2 when ``z`` is uncorrelated (constant ``T``) and lowers the old ones when it drifts.
+  ``|rho|``. Clip gives the newest sample ``rho(0) = 1`` and the others their (noisy) positive
+  correlations; shift keeps every weight near 1/2 where ``z`` is uncorrelated and lowers the
+  samples at lags of negative correlation.
   Shipped settings with clip: mean 0.2037; with shift: 0.1919.
 * **Scaling.** The estimate does not change when all weights are scaled together, so only the
   relative size of the three terms matters. ``normalise="sum"`` (default) divides each term by its
@@ -53,8 +55,15 @@ scenario usv-s1 / usv-s2 / rover-s1 / rover-s2 / rover-s3 and the mean:
   noise of the chosen one (0.043) on the tuning seeds.
 * **Ablation** on the reporting seeds, one change at a time from the shipped default (mean MAE):
   shipped 0.1919; without autocorrelation 0.1910; without recency 0.1995; without deviation 0.1981;
-  equal weights 0.1966; window 80 0.1959. References: rb-path 0.1810, window 0.1835, discounted
-  0.1854, bocpd 0.1991, classical 0.2021, adwin 0.2021.
+  equal weights 0.1966; window 80 0.1959; without the rate box (``delta_max = 1``, so consecutive
+  estimates moved by up to 0.33 per step) 0.1812. References: rb-path 0.1810, window 0.1835,
+  discounted 0.1854, bocpd 0.1991, classical 0.2021, adwin 0.2021.
+* **The rate box costs more than the scores buy.** Lifting it improves usv-s2 0.1731 -> 0.1504 and
+  rover-s3 0.3885 -> 0.3404 (mean 0.1919 -> 0.1812, held-out 0.1513 -> 0.1499): anchored on the
+  previous *estimate*, it can only creep ``delta_max`` per step towards a noisy target, so it lags a
+  ``T`` that moves at close to ``delta_max`` and cannot follow one that moves faster. It is kept
+  because it is the paper's constraint and the brief's property; ``rb-path`` puts the same bound
+  on the path instead and reaches 0.1810.
 * **What the scores do.** Deviation ``|z_i - mean z|`` upweights the minority outcome, pulling the
   estimate towards 0.5: it helps where ``T`` falls (usv-s2 0.1945 -> 0.1731) and costs where ``T`` is
   high and constant (rover-s1 0.1365 -> 0.1708), and on the held-out schedules (mean 0.1478 without
@@ -77,6 +86,10 @@ scenario usv-s1 / usv-s2 / rover-s1 / rover-s2 / rover-s3 and the mean:
   rb-path 0.1418, bocpd 0.1466, classical 0.1608, adwin 0.1608. MPSE is best on none of the six;
   its gap to the best is 0.010 (rover-ramp-hold) to 0.053 (rover-step, which moves faster than
   ``delta_max``).
+* **Synthetic bench** (``bench/bench_mpse.py --sections table --seeds 40``: the paper's schedules as
+  synthetic course residuals, 75 steps, 2 and 4 deg sensor noise, seeds 100..139), mean MAE over the
+  ten cells (over the six drifting ones): mpse 0.209 (0.236), rb-path 0.201 (0.228), window 0.201
+  (0.231), discounted 0.204 (0.237), classical 0.216 (0.278), adwin 0.216 (0.278), bocpd 0.227 (0.241).
 * **Update time** (``bench/bench_mpse.py --sections timing``, machine load ~13 on 2 cores): shipped
   defaults 127 us CPU median, p90 213 us (EM); ``method="newton"`` 91 us.
 * **EM vs exact optimum.** With 10 warm-started EM iterations the MAE matches that of the exact 1-D
