@@ -314,3 +314,57 @@ def test_ta_despot_decisions_match_the_reference_kernel(
     for a, b in zip(ref, new, strict=True):
         assert (b.action_index, b.value, b.info) == (a.action_index, a.value, a.info)
         np.testing.assert_array_equal(b.q_values, a.q_values)
+
+
+def _reference_layered_values(self, ctx, policy=None):  # type: ignore[no-untyped-def]
+    """The layered backups as first written: two sparse products per action row (the oracle)."""
+    lay = ctx.lay
+    V = [None] * (self.H + 1)
+    Q = [None] * (self.H + 1)
+    V[self.H] = ctx.value_at_rest
+    inner_live = ctx.live[self.interior]
+    for k in range(self.H - 1, -1, -1):
+        W = lay.step_reward + self.gamma * V[k + 1]
+        T = float(ctx.T_seq[k])
+        rows = self.deeper_rows if policy is not None else self._deep_rows_at(k)
+        q = np.empty((rows.size, self.S))
+        for i, r in enumerate(rows.tolist()):
+            q[i] = T * (lay.deep_rn[r] + self.N_ops[r] @ W) + (1.0 - T) * (lay.deep_rd[r] + self.D_ops[r] @ W)
+        v = ctx.value_at_rest.copy()
+        if policy is None:
+            v[self.interior] = np.where(inner_live, q.max(axis=0), v[self.interior])
+            Q[k] = q
+        else:
+            v[self.interior] = np.where(inner_live, q[policy, np.arange(self.S)], v[self.interior])
+        V[k] = v
+    return V, Q
+
+
+@pytest.mark.parametrize("vehicle", ["usv", "turtlebot"])
+def test_baseline_decisions_match_the_reference_layered_backups(
+    vehicle: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tvpomdp_hil.planning.baselines import _GridPlanning
+
+    p, m, inputs = _vehicle_inputs(vehicle, 3, 13)
+
+    def run() -> list[Decision]:
+        out = []
+        for name in NAMES:
+            pl = make_baseline(name, **FAST[name])
+            pl.reset(m, p)
+            for j, (b, t, T, pr) in enumerate(inputs):
+                out.append(pl.decide(b, t, T, pr, np.random.default_rng(j)))
+        return out
+
+    with monkeypatch.context() as mp:
+        mp.setattr(_GridPlanning, "_layered_values", _reference_layered_values)
+        ref = run()
+    new = run()
+    assert len({d.action_index for d in ref}) > 1
+    for a, b in zip(ref, new, strict=True):
+        assert (b.action_index, b.value, b.info) == (a.action_index, a.value, a.info)
+        if a.q_values is None:
+            assert b.q_values is None
+        else:
+            np.testing.assert_array_equal(b.q_values, a.q_values)

@@ -234,11 +234,10 @@ class _GridPlanning:
             W = lay.step_reward + self.gamma * V[k + 1]
             T = float(ctx.T_seq[k])
             rows = self.deeper_rows if policy is not None else self._deep_rows_at(k)
-            q = np.empty((rows.size, self.S))
-            for i, r in enumerate(rows.tolist()):
-                q[i] = T * (lay.deep_rn[r] + self.N_ops[r] @ W) + (1.0 - T) * (
-                    lay.deep_rd[r] + self.D_ops[r] @ W
-                )
+            N_rows, D_rows = self._stacked_ops(rows)
+            q = T * (lay.deep_rn[rows] + (N_rows @ W).reshape(rows.size, self.S)) + (1.0 - T) * (
+                lay.deep_rd[rows] + (D_rows @ W).reshape(rows.size, self.S)
+            )
             v = ctx.value_at_rest.copy()
             if policy is None:
                 v[self.interior] = np.where(inner_live, q.max(axis=0), v[self.interior])
@@ -247,6 +246,20 @@ class _GridPlanning:
                 v[self.interior] = np.where(inner_live, q[policy, np.arange(self.S)], v[self.interior])
             V[k] = v
         return V, Q
+
+    def _stacked_ops(self, rows: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """The nominal and deviated operators of deep-set ``rows`` stacked ``(len(rows)·S, P)``, cached per
+        row set for the current ``N_ops``: one sparse product per layer instead of two per row (each
+        row's entries in the same order, so the same sums)."""
+        cache = getattr(self, "_stack_cache", None)
+        if cache is None or cache[0] is not self.N_ops:
+            cache = self._stack_cache = (self.N_ops, {})
+        key = rows.tobytes()
+        if key not in cache[1]:
+            cache[1][key] = tuple(
+                sp.vstack([ops[r] for r in rows.tolist()], format="csr") for ops in (self.N_ops, self.D_ops)
+            )
+        return cache[1][key]  # type: ignore[no-any-return]
 
     def _default_policy(self, ctx: _Context) -> np.ndarray:
         """Per interior cell, the deeper-set row heading at full speed for the first waypoint at least ¾ of a
