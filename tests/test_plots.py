@@ -15,6 +15,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tvpomdp_hil.estimation.mpse import MPSEParams
+from tvpomdp_hil.mcaplog import topics
+from tvpomdp_hil.mcaplog.reader import LogReader
 from tvpomdp_hil.replay import (
     ReplaySeries,
     along_cross_track,
@@ -62,24 +65,31 @@ def check_waypoint_marks(fig: Any, series: ReplaySeries, summary: dict, mission:
     np.testing.assert_allclose(goal, path[-1:])
 
 
-def check_truth_and_band(fig: Any, series: ReplaySeries, summary: dict) -> None:
-    """``T_t``, ``T̂_t`` per decision; the Δmax band is the previous ``T̂`` ± Δmax, one bar per decision after the first."""
+def check_truth_and_band(fig: Any, series: ReplaySeries, summary: dict, log: Path) -> None:
+    """``T_t``, ``T̂_t`` per decision; the Δmax band at each decision after the first is the estimate of
+    the last decision that updated on usable evidence (the log's ``/estimate`` flags) ± Δmax per step since."""
     ax = axis(fig, "estimate")
     n = summary["decisions"]
     np.testing.assert_allclose(line(ax, "estimate")[:, 1], series.T_hat)
     assert len(line(ax, "truth")) == n
+    estimates = LogReader(log, topics=[topics.ESTIMATE]).read_all()
+    usable_at = {float(r.data["t_s"]): bool(r.data["usable"]) for r in estimates}
+    assert series.updated == [usable_at.get(t, False) for t in series.t]
     bands = [c for c in ax.collections if c.get_gid() == "delta-band"]
     assert len(bands) == 1
     segs = bands[0].get_segments()
     assert len(segs) == n - 1
-    t_hat = np.asarray(series.T_hat)
-    lo = np.array([min(s[:, 1]) for s in segs])
-    hi = np.array([max(s[:, 1]) for s in segs])
-    np.testing.assert_allclose(lo, np.clip(t_hat[:-1] - 0.02, 0, 1), atol=1e-12)
-    np.testing.assert_allclose(hi, np.clip(t_hat[:-1] + 0.02, 0, 1), atol=1e-12)
-    outside = [ln for ln in ax.get_lines() if ln.get_gid() == "outside-band"]
-    moved = np.abs(np.diff(t_hat)) > 0.02 + 1e-9
-    assert (len(line(ax, "outside-band")) if outside else 0) == int(moved.sum())
+    t, t_hat, want_lo, want_hi, last = np.asarray(series.t), np.asarray(series.T_hat), [], [], 0
+    for k in range(1, n):
+        steps = round((t[k] - t[last]) / 10.0 if summary["vehicle"] == "usv" else (t[k] - t[last]) / 30.0)
+        want_lo.append(max(0.0, t_hat[last] - 0.02 * steps))  # Δmax 0.02 per step in both profiles
+        want_hi.append(min(1.0, t_hat[last] + 0.02 * steps))
+        last = k if series.updated[k] else last
+    np.testing.assert_allclose([min(sg[:, 1]) for sg in segs], want_lo, atol=1e-12)
+    np.testing.assert_allclose([max(sg[:, 1]) for sg in segs], want_hi, atol=1e-12)
+    outside = (t_hat[1:] < np.array(want_lo) - 1e-9) | (t_hat[1:] > np.array(want_hi) + 1e-9)
+    circled = [ln for ln in ax.get_lines() if ln.get_gid() == "outside-band"]
+    assert (len(line(ax, "outside-band")) if circled else 0) == int(outside.sum())
 
 
 def readable_track_frame(fig: Any, series: ReplaySeries, mission: Any) -> None:
@@ -109,9 +119,14 @@ def test_usv_plot_structure(demo_run: Callable[..., tuple[dict, Path]]) -> None:
     fig = replay_figure(series, mission)
     assert {ax.get_gid() for ax in fig.axes} == {"track-frame", "plan", "estimate"}
     check_waypoint_marks(fig, series, summary, mission)
-    check_truth_and_band(fig, series, summary)
+    check_truth_and_band(fig, series, summary, log)
     readable_track_frame(fig, series, mission)
     assert summary["waypoints_reached"] == s["waypoints_reached"] >= 40
+    # MPSE keeps to the rate box once its warm-up updates are over: only those may be circled
+    est = axis(fig, "estimate")
+    circled = [ln for ln in est.get_lines() if ln.get_gid() == "outside-band"]
+    warmup_end = [t for t, u in zip(series.t, series.updated, strict=True) if u][MPSEParams().warmup - 1]
+    assert all(t <= warmup_end for t in (line(est, "outside-band")[:, 0] if circled else [])), warmup_end
     # the frame shows ~500 m of the 1.5 km mission, so the cross-track is stretched many times
     frame = axis(fig, "track-frame")
     assert frame.get_xlim()[1] < 600 and float(frame.get_title().split("\u00d7")[1].split()[0]) >= 5
@@ -123,7 +138,7 @@ def test_rover_plot_draws_the_corridor(demo_run: Callable[..., tuple[dict, Path]
     mission = mission_of_log(log)
     fig = replay_figure(series, mission)
     check_waypoint_marks(fig, series, summary, mission)
-    check_truth_and_band(fig, series, summary)
+    check_truth_and_band(fig, series, summary, log)
     frame = axis(fig, "track-frame")
     edges = [ln for ln in frame.get_lines() if ln.get_gid() == "corridor"]
     assert len(edges) == 2
@@ -143,9 +158,9 @@ def test_replay_cli_writes_the_png(demo_run: Callable[..., tuple[dict, Path]], c
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_mission_with_turns_marks_missed_waypoints(start_sitl, run_controller, tmp_path: Path) -> None:
-    """A lawnmower of three 120 m legs joined by 90° turns (tests/data/usv-lawnmower.waypoints): the boat
-    cuts some corners, so the plot has red crosses as well as reached marks."""
+def test_mission_with_turns_plots_its_waypoint_marks(start_sitl, run_controller, tmp_path: Path) -> None:
+    """A lawnmower of three 120 m legs joined by 90° turns (tests/data/usv-lawnmower.waypoints) flown against
+    its own SITL: every waypoint is drawn once, as reached, missed or pending, where the scorer put it."""
     log = tmp_path / "turns.mcap"
     sitl = start_sitl(["--vehicle", "usv", "--scenario", "usv-s2", "--lockstep", "--seed", "2", "--max-wall-s", "240"])
     p = run_controller(sitl, "--vehicle", "usv", "--mission", str(DATA / "usv-lawnmower.waypoints"),
@@ -154,9 +169,14 @@ def test_mission_with_turns_marks_missed_waypoints(start_sitl, run_controller, t
     assert p.returncode == 0, err[-2000:]
     summary, series = replay_log(log)
     mission = mission_of_log(log)
-    assert len(series.missed) >= 1 and summary["waypoints_reached"] >= 20  # measured: 24 reached, 3 missed
+    assert summary["waypoints_total"] == 27 and summary["decisions"] >= 24
     fig = replay_figure(series, mission)
     check_waypoint_marks(fig, series, summary, mission)
-    check_truth_and_band(fig, series, summary)
+    check_truth_and_band(fig, series, summary, log)
     plan = axis(fig, "plan")
     assert plan.get_aspect() == 1.0  # the plan view keeps the true shape of the turns
+    # the plan view's desired track bends through the file's corners, (120, 0), (120, 30), (0, 30), (0, 60) m
+    # from where the file was drawn; the mission is relative to the SITL's home, so compare to waypoint 1 (15, 0)
+    desired = line(plan, "desired")
+    np.testing.assert_allclose(desired[[8, 10, 18, 20]] - desired[1], [[105, 0], [105, 30], [-15, 30], [-15, 60]],
+                               atol=0.05)

@@ -54,6 +54,8 @@ class ReplaySeries:
     """The estimator's known bound on ``|T_t − T_{t−1}|`` per decision step (the vehicle profile's)."""
     step_dt_s: float | None = None
     """The decision step (s): how many steps a gap between two decisions counts for."""
+    updated: list[bool] = field(default_factory=list)
+    """Per decision: whether the step before it gave usable evidence (the estimator updated on it)."""
 
 
 def _meta(reader: LogReader) -> dict[str, dict[str, Any]]:
@@ -97,16 +99,21 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
     offline_T = {name: prior_T for name in offline}
     offline_err: dict[str, list[float]] = {name: [] for name in offline}
     series = ReplaySeries(reestimated={name: [] for name in offline})
+    usable = False
     for rec in records:
         metrics.on_record(rec.topic, rec.data, rec.log_time_ns)
         d = rec.data
-        if rec.topic == topics.ESTIMATE and d.get("usable"):
+        if rec.topic == topics.ESTIMATE:
+            usable = bool(d.get("usable"))
+        if rec.topic == topics.ESTIMATE and usable:
             for name, est in offline.items():
                 offline_T[name] = float(est.update(float(d["step_start_s"]), np.asarray(d["likelihood"]), float(d["z"]))[0])
         elif rec.topic == topics.DECISION:
             series.t.append(float(d["t_s"]))
             series.T_hat.append(float(d["T_hat"]))
             series.T_true.append(metrics.truth_T)
+            series.updated.append(usable)
+            usable = False
             for name in offline:
                 series.reestimated[name].append(offline_T[name])
                 if metrics.truth_T is not None:
@@ -284,9 +291,11 @@ def draw_track_frame(ax: Any, mission: Mission, tracks: list[tuple[np.ndarray, d
 
 def draw_estimate(ax: Any, series: ReplaySeries) -> None:
     """``T̂_t`` against ``T_t`` per decision, with the ``Δmax`` band: at each decision after the first,
-    the previous ``T̂`` ± ``Δmax`` × (decision steps elapsed), clipped to [0, 1] — as far as ``T_t`` itself
-    can move in that time. Estimates outside it (circled) moved further than the truth could: the
-    estimator revised its guess (a warm-up, or rb-path refitting its window's path)."""
+    the estimate of the last decision that updated on usable evidence (the first decision: the prior)
+    ± ``Δmax`` × the decision steps since, clipped to [0, 1] — as far as ``T_t`` itself can move in
+    that time, and the box a rate-bounded estimator (MPSE after its warm-up) keeps to. Estimates
+    outside it (circled) moved further than the truth could: a warm-up, or an estimator without the
+    rate bound."""
     t = np.asarray(series.t, dtype=float)
     if not t.size:
         return
@@ -294,11 +303,12 @@ def draw_estimate(ax: Any, series: ReplaySeries) -> None:
     truth = np.array([np.nan if v is None else v for v in series.T_true], dtype=float)
     if series.delta_max is not None and t.size > 1:
         dt = series.step_dt_s or float(np.median(np.diff(t)))
-        steps = np.maximum(1.0, np.round(np.diff(t) / dt))
+        anchor = _last_update_index(series.updated, t.size)
+        steps = np.maximum(1.0, np.round((t[1:] - t[anchor]) / dt))
         half = series.delta_max * steps
-        lo, hi = np.clip(t_hat[:-1] - half, 0.0, 1.0), np.clip(t_hat[:-1] + half, 0.0, 1.0)
+        lo, hi = np.clip(t_hat[anchor] - half, 0.0, 1.0), np.clip(t_hat[anchor] + half, 0.0, 1.0)
         ax.vlines(t[1:], lo, hi, color="0.55", lw=5, alpha=0.45, gid="delta-band",
-                  label=rf"$\hat T_{{t-1}} \pm \Delta_{{max}}$ ($\Delta_{{max}}$ = {series.delta_max:g} per step)")
+                  label=rf"last updated $\hat T$ $\pm$ $\Delta_{{max}}$ per step since ({series.delta_max:g})")
         outside = (t_hat[1:] < lo - 1e-9) | (t_hat[1:] > hi + 1e-9)
         if outside.any():
             ax.plot(t[1:][outside], t_hat[1:][outside], "o", mfc="none", mec="tab:red", ms=8, gid="outside-band",
@@ -311,6 +321,18 @@ def draw_estimate(ax: Any, series: ReplaySeries) -> None:
     ax.set_xlabel("mission time (s)")
     ax.set_ylabel("transition probability")
     ax.grid(True, lw=0.3, alpha=0.6)
+
+
+def _last_update_index(updated: list[bool], n: int) -> np.ndarray:
+    """For decisions 1..n-1: the index of the latest earlier decision whose own step updated the
+    estimate, or 0 (the prior's decision); without flags (older logs) every decision counts."""
+    flags = list(updated) if len(updated) == n else [True] * n
+    out, last = np.zeros(max(n - 1, 0), dtype=int), 0
+    for k in range(1, n):
+        out[k - 1] = last
+        if flags[k]:
+            last = k
+    return out
 
 
 def replay_figure(series: ReplaySeries, mission: Mission | None, title: str = "") -> Any:
