@@ -122,9 +122,15 @@ def main() -> None:
     ap.add_argument("--vehicle", action="append", choices=sorted(SCENARIO), help="repeatable; default both")
     ap.add_argument("--calls", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--budget-ms", type=float, default=100.0, help="TA-PBVI / TA-DESPOT time budget (0: none)")
-    ap.add_argument("--planner", action="append", choices=["dt-pomdp", "ta-pbvi", "ta-despot"],
-                    help="repeatable; default all three")
+    ap.add_argument(
+        "--budget-ms", type=float, default=100.0, help="TA-PBVI / TA-DESPOT time budget (0: none)"
+    )
+    ap.add_argument(
+        "--planner",
+        action="append",
+        choices=["dt-pomdp", "ta-pbvi", "ta-despot"],
+        help="repeatable; default all three",
+    )
     ap.add_argument("--tiger-episodes", type=int, default=1000)
     ap.add_argument("--no-tiger", action="store_true")
     args = ap.parse_args()
