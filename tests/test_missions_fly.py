@@ -61,17 +61,16 @@ def _assert_flown(s: dict, mission: Mission) -> None:
 
 
 # Known gaps (lockstep runs are deterministic, so these are strict): not every waypoint is reached
-# on the SITL's truth yet. Seen in the logs: the controller's estimate passes a waypoint just inside
-# the radius while truth is just outside (the estimate's error at turns and decelerations, p90 ~1.9 m
-# on square40, exceeds the 1.645 σ margin), and on square40 the planner passes waypoint 2 by after
-# the first corner.
+# on the SITL's truth yet. Seen in the logs: at a sharp course change next to a waypoint the planner
+# assumes the new course at once, while the boat (2.5 m/s, 30°/s yaw rate) turns on a ~5 m radius
+# and passes the waypoint 3-4 m off (square40's first corner); the pure model flies them all.
 KNOWN_GAP = pytest.mark.xfail(strict=True, reason="not every waypoint reached on truth yet (issue #10)")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "shape",
-    [pytest.param(s, marks=KNOWN_GAP) if s.startswith("square") else s for s in sorted(REAL_SHAPES)],
+    [pytest.param(s, marks=KNOWN_GAP) if s == "square40_nes_home" else s for s in sorted(REAL_SHAPES)],
 )
 def test_real_ardupilot_plan_shapes_fly_on_the_usv(shape, cli_json, start_sitl, tmp_path) -> None:
     m = Mission("track", np.array(REAL_SHAPES[shape], float), np.zeros(2))
@@ -84,7 +83,7 @@ RANDOM = [
     pytest.param("usv", 11, 3, (5.0, 60.0), ".plan", marks=KNOWN_GAP),
     ("usv", 12, 3, (40.0, 120.0), ".waypoints"),
     pytest.param("usv", 13, 4, (5.0, 30.0), ".waypoints", marks=KNOWN_GAP),
-    pytest.param("turtlebot", 21, 3, (5.0, 12.0), ".plan", marks=KNOWN_GAP),
+    ("turtlebot", 21, 3, (5.0, 12.0), ".plan"),
     ("turtlebot", 22, 2, (8.0, 15.0), ".waypoints"),
 ]
 

@@ -208,7 +208,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
     quad = {0: deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)}
     quad[1] = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, n_deep)
     L = 0.22 * 10.0
-    wps, vals, r = lay.wps_uv, lay.wp_values, pl.aim_radius_m
+    wps, vals, radii = lay.wps_uv, lay.wp_values, pl.aim_radii_m
 
     def centre(i, j):  # padded index -> frame coordinates
         return np.array([g.u0 + (i - M + 0.5) * g.cell_m, g.v0 + (j - M + 0.5) * g.cell_m])
@@ -219,8 +219,9 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
         tot = 0.0
         for w in range(len(wps)):
             share = _crossing_share(s[0], e[0] - s[0], wps[w, 0], g.cell_m)
-            if share != 0 and _seg_dist(wps[w], s, e) <= r:
-                tot += share * vals[w]
+            if share != 0:
+                hit = float(np.mean([_seg_dist(wps[w], s, e) <= r for r in radii]))
+                tot += share * vals[w] * hit
         return tot
 
     memo: dict = {}

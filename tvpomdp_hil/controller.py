@@ -181,8 +181,11 @@ class MissionBrain:
         pos = (track.east_m, track.north_m) if track is not None else (east_m, north_m)
         self.position = pos
         # every waypoint, not only the goal, counts once the estimate is confidently inside: the
-        # controller moving on from a waypoint its truth missed by a fraction of a metre loses it
-        self.scorer.observe(*pos, margin_m=self._target_margin_m(track))
+        # controller moving on from a waypoint its truth missed by a fraction of a metre loses it.
+        # The goal ends the mission, so it counts only within half the radius of the estimate: the
+        # track filter's error when the vehicle slows down for it (~1 m on the SITL) exceeds its σ
+        goal_floor_m = 0.5 * self.profile.reward.radius_m if track is not None else 0.0
+        self.scorer.observe(*pos, goal_margin_m=goal_floor_m, margin_m=self._target_margin_m(track))
         self._recent.append((t_s, east_m, north_m))
         while self._recent and self._recent[0][0] < t_s - self.settings.belief_fix_window_s:
             self._recent.popleft()

@@ -42,7 +42,7 @@ from scipy.special import ndtr
 
 from ..belief import GridBelief
 from ..missions import Mission
-from ..model import Grid, Stencil, waypoint_crossing_rewards
+from ..model import Grid, Stencil
 from ..profiles import VehicleProfile
 from ..progress import MissionProgress
 from .base import Decision, Planner, reference_bearing
@@ -287,16 +287,8 @@ class _GridPlanning:
         urows, rinv = np.unique(rows, return_inverse=True)
         A = len(self.profile.actions)
         disp, row, weight = m.root_outcomes
-        r_all = waypoint_crossing_rewards(
-            urows,
-            grid,
-            disp,
-            row,
-            weight,
-            2 * A,
-            ctx.lay.wps_uv,
-            ctx.lay.wp_values,
-            m.aim_radius_m,
+        r_all = m.crossing_rewards(
+            urows, grid, disp, row, weight, 2 * A, ctx.lay.wps_uv, ctx.lay.wp_values
         )[:, rinv.ravel(), cols]
         return r_all[:A], r_all[A:]
 

@@ -186,13 +186,14 @@ class _NearWaypoints:
     """The waypoints of one layout: ``uv``/``values`` of the ones paid by crossing (see
     :meth:`MPSEPlanner._near_waypoints`), ``idx_all`` their indices followed by the first one that is
     not (if any), ``through_index`` the last of ``idx_all``; ``turn``: the run ends because the next
-    station does not increase (a turn of 90° or more), not because it is out of reach."""
+    leg is not one the held frame can follow (a turn beyond the actions' course span), not because
+    it is out of reach."""
 
     uv: np.ndarray
     values: np.ndarray
     idx_all: np.ndarray
     through_index: int
-    turn: bool  # the run ends at a turn of 90° or more (not at the window's reach)
+    turn: bool  # the run ends at a turn the frame cannot follow (not at the window's reach)
 
 
 def _value_from(values: np.ndarray, stations_m: np.ndarray, gamma: float, step_len_m: float) -> np.ndarray:
@@ -220,8 +221,9 @@ class MPSEPlanner:
     ``deeper_speeds`` (speed levels kept further down),
     ``n_quad`` / ``n_quad_deep`` (bins of the deviation quadrature of kernels and waypoint rewards
     at the root / below it; the two clip masses come on top),
-    ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum), ``aim_fraction`` (the
-    planner credits a waypoint passed within this fraction of the scored radius, at least one cell).
+    ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum), ``aim_fraction`` /
+    ``aim_levels`` (the planner credits a waypoint passed within this fraction of the scored radius,
+    at least one cell, in full, and by ``aim_levels`` equal steps less out to the scored radius).
 
     The local model is public after :meth:`reset`, because the explicit-POMDP baselines
     (:mod:`tvpomdp_hil.planning.baselines`) plan on exactly the same one: the kernels ``tm`` /
@@ -249,6 +251,7 @@ class MPSEPlanner:
         support_mass: float = 0.9999,
         max_support: int = 64,
         aim_fraction: float = 0.5,
+        aim_levels: int = 3,
     ) -> None:
         self._opts = dict(
             horizon_steps=horizon_steps,
@@ -268,6 +271,9 @@ class MPSEPlanner:
         if not 0.0 < aim_fraction <= 1.0:
             raise ValueError(f"aim_fraction must be in (0, 1], got {aim_fraction}")
         self.aim_fraction = aim_fraction
+        if aim_levels < 1:
+            raise ValueError(f"aim_levels must be at least 1, got {aim_levels}")
+        self.aim_levels = int(aim_levels)
         self._ready = False
 
     # ------------------------------------------------------------------------------------ setup
@@ -322,13 +328,17 @@ class MPSEPlanner:
         self._deep_outcomes = self._outcomes(profile, self.deep, self.n_quad_deep)
         self.step_len_m = float(L.max())
         max_off = float(np.max(np.abs(c))) if c.size else 0.0
+        self._max_offset = max_off
         self._lateral_len = max(self.step_len_m * math.sin(max(max_off, 1e-3)), 1e-6)
         self.stop_action = self._slowest_action(profile)
         check_flyable(mission, profile.reward.radius_m, self.max_leg_m)
-        # a crossing pays within the aim radius, a fraction of the scored one: the plan passes close to
-        # the centre, with room for the position error (GPS, filter lag) the scorer on truth sees
-        # (never below one cell: the crossing test starts from cell centres)
-        self.aim_radius_m = min(max(self.aim_fraction * profile.reward.radius_m, self.cell), profile.reward.radius_m)
+        # a crossing pays in full within the aim radius and less toward the scored one (equal shares of
+        # ``aim_levels`` radii from there out to it): the plan passes close to the centre, with room for
+        # the position error (GPS, filter lag) the scorer on truth sees, and the values stay smooth in
+        # the start cell (a single 0/1 radius makes them jump with the course grid)
+        r = profile.reward.radius_m
+        inner = min(max(self.aim_fraction * r, self.cell), r)
+        self.aim_radii_m = np.linspace(inner, r, self.aim_levels) if self.aim_levels > 1 else np.array([inner])
         # the planner's value of a waypoint: the paper's reward, or — for a vehicle whose reward pays
         # only the goal (the rover) on a plain track mission, whose waypoints are the task — the goal's,
         # so that reaching a waypoint outweighs cutting its corner; the scorer still scores the paper's
@@ -517,18 +527,16 @@ class MPSEPlanner:
         done = np.repeat(~left, padded.n_cross)
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
-        # rows past the last near station before a turn of 90° or more: the held frame cannot follow the
-        # turn (offsets within ±90° never bring a row back), so backing them up would charge every plan
-        # that reaches the turn within the horizon for the frame, not for the mission, and the planner
-        # would rather dawdle before it. They are absorbing instead, valued by the distance-to-go to the
+        # rows past the last near station before a turn the held frame cannot follow (beyond the
+        # actions' course span; offsets within ±90° never bring a row back): backing them up would
+        # charge every plan that reaches the turn within the horizon for the frame, not for the
+        # mission, and the planner would rather dawdle before it. They are absorbing instead, valued by the distance-to-go to the
         # waypoint after the turn, as the window's padding is.
         absorbing = done | (np.repeat(j0 >= u_near.size, padded.n_cross) if near.turn else False)
         nd = self.deep.size
         disp, row, weight = self._deep_outcomes
         uv, values = near.uv, near.values
-        r_all = waypoint_crossing_rewards(
-            np.arange(na), grid, disp, row, weight, 2 * nd, uv, values, self.aim_radius_m
-        )
+        r_all = self.crossing_rewards(np.arange(na), grid, disp, row, weight, 2 * nd, uv, values)
         rn_all, rd_all = r_all[:nd], r_all[nd:]
         return LocalLayout(
             key,
@@ -548,21 +556,48 @@ class MPSEPlanner:
         stations ``u`` in the frame increase and lie within one step (plus the radius) of its far edge.
 
         The crossing rule pays a waypoint on crossing its station forward, and course offsets within
-        ±90° never move a row back, so only a run of increasing stations can be paid in order. The
-        first waypoint after the run — behind a turn of 90° or more, beyond the window, or simply the
-        next one when even that is out of reach — is valued by distance in the terminal value.
+        ±90° never move a row back, so only a run of increasing stations can be paid in order; and the
+        held frame can follow a leg only within the actions' course span. The first waypoint after the
+        run — behind a turn the frame cannot follow, beyond the window, or simply the next one when
+        even that is out of reach — is valued by distance in the terminal value.
         """
         wps = np.asarray(self.mission.waypoints, float)
         idx = np.arange(next_index, len(wps))
         uv = grid.frame.to_frame(wps[idx])
         reach = grid.u0 + self.n_along * self.cell + self.step_len_m + self.profile.reward.radius_m
-        rising = np.diff(uv[:, 0], prepend=-np.inf) > 1e-9
+        # a leg the held frame can follow: its station rises and its bearing in the frame is within the
+        # actions' course span (±90° for the USV; ±30° for the rover, which cannot turn further in it)
+        du = np.diff(uv[:, 0], prepend=-np.inf)
+        dv = np.diff(uv[:, 1], prepend=0.0)
+        rising = (du > 1e-9) & (np.abs(np.arctan2(dv, np.where(np.isfinite(du), du, 1.0))) <= self._max_offset + 1e-9)
         ok = (uv[:, 0] <= reach) & rising
         n_near = int(np.argmin(ok)) if not ok.all() else idx.size
         values = self._values[idx[:n_near]]
         idx_all = idx[: n_near + 1]
         turn = n_near < idx.size and not bool(rising[n_near])
         return _NearWaypoints(uv[:n_near], values, idx_all, int(idx_all[-1]), turn)
+
+    def crossing_rewards(
+        self,
+        u_rows: np.ndarray,
+        grid: Grid,
+        displacements: np.ndarray,
+        outcome_action: np.ndarray,
+        outcome_weight: np.ndarray,
+        n_actions: int,
+        waypoints_uv: np.ndarray,
+        waypoint_values: np.ndarray,
+    ) -> np.ndarray:
+        """:func:`~tvpomdp_hil.model.waypoint_crossing_rewards` averaged over the aim radii: a waypoint
+        passed within the inner one pays its value, and a share less per radius it falls outside.
+        Each term telescopes along a path, so the average does too (still no double credit)."""
+        out = np.zeros((n_actions, np.asarray(u_rows).size, grid.n_cross))
+        for r in self.aim_radii_m:
+            out += waypoint_crossing_rewards(
+                u_rows, grid, displacements, outcome_action, outcome_weight, n_actions,
+                waypoints_uv, waypoint_values, float(r),
+            )
+        return out / self.aim_radii_m.size
 
     # ------------------------------------------------------------------------------------ backups
 
@@ -600,8 +635,8 @@ class MPSEPlanner:
         near = (lay.wps_uv[:, 0] > u_rows[0] - self.step_len_m - grid.cell_m) & (
             lay.wps_uv[:, 0] <= u_rows[-1] + self.step_len_m + grid.cell_m
         )
-        r_all = waypoint_crossing_rewards(
-            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], self.aim_radius_m
+        r_all = self.crossing_rewards(
+            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near]
         )[:, rinv, cols]  # (2A, K)
         rn, rd = r_all[:A], r_all[A:]
         p = self.interior[cells]  # (K,) flat padded index
