@@ -13,7 +13,10 @@ a Dask cluster (:mod:`.sweep`), and writes under ``out_dir``::
 Planners are named (:data:`~.spec.PLANNERS`); each gets its options (its per-decision compute
 budget among them) from ``planner_options[name]`` through ``BrainSettings.planner_options``.
 Without an explicit planner list, planners this build does not have are skipped with a note;
-named explicitly, their runs fail with the error and the sweep goes on. Lockstep runs are a pure
+named explicitly, their runs fail with the error and the sweep goes on. The reference rows
+(:data:`~.spec.REFERENCE_ROWS`: ``oracle``, ``nominal``, ``autopilot-auto``) run only when named;
+``tables.md`` then also has ``oracle − nominal`` and each planner − AUTO per scenario, with 95 %
+intervals paired by seed (:func:`~.report.paired_difference`). Lockstep runs are a pure
 function of their spec, so the same seeds give the same table on any machine and scheduler — as
 long as a planner's budget is counted in work (iterations, trials), not wall seconds.
 """

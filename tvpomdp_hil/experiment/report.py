@@ -3,7 +3,9 @@
 A cell is the mean over the seeds that completed, ± the half-width of the 95 % t-interval
 (``t_{0.975, n−1} · s / √n``; "± n/a" for a single seed), with the paper's value in parentheses.
 Failed runs are excluded from the cells and listed below the tables; a cell with fewer runs than
-seeds says ``n=k``.
+seeds says ``n=k``. When the reference rows ran, per scenario the task-metric difference
+``oracle − nominal`` and each planner − ``autopilot-auto`` follow, with the 95 % interval paired by
+seed (Welch's when the rows share fewer than two seeds) and the ratio of the gap to its half-width.
 """
 
 from __future__ import annotations
