@@ -6,17 +6,16 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from tvpomdp_hil.errors import ConfigError, TvpomdpError
-from tvpomdp_hil.profiles import load_profile
-from tvpomdp_hil.scenarios import Home, load_scenario
 
 from .autopilot import BOOT_PROFILES
-from .links import parse_link
-from .params import make_param_store
-from .server import ServerOptions, SitlServer
-from .signing import load_key
-from .vehicle import ExtraFaultWindows, SimConfig
+
+if TYPE_CHECKING:  # the server, links and physics pull in pymavlink and numpy: imported when a SITL starts,
+    # so that ``--help`` answers at once
+    from .server import SitlServer
+    from .vehicle import ExtraFaultWindows
 
 DEFAULT_LINK = "tcpin:127.0.0.1:5760"
 DEFAULT_SCENARIO = {"usv": "usv-s1", "turtlebot": "rover-s1"}
@@ -109,6 +108,8 @@ def param_overrides(args: argparse.Namespace) -> dict[str, float]:
 
 def fault_windows(args: argparse.Namespace) -> tuple[dict[str, float], ExtraFaultWindows]:
     """Repeatable window flags: the first of each kind sets its SIM_* parameters, the rest are extra."""
+    from .vehicle import ExtraFaultWindows
+
     o: dict[str, float] = {}
     outages = [tuple(_num("--outage", x) for x in _floats("--outage", w, 2, 2)) for w in args.outage]
     drops = []
@@ -163,6 +164,15 @@ def param_assignments(args: argparse.Namespace) -> dict[str, float]:
 
 
 def build_server(args: argparse.Namespace) -> SitlServer:
+    from tvpomdp_hil.profiles import load_profile
+    from tvpomdp_hil.scenarios import Home, load_scenario
+
+    from .links import parse_link
+    from .params import make_param_store
+    from .server import ServerOptions, SitlServer
+    from .signing import load_key
+    from .vehicle import SimConfig
+
     scen_name = args.scenario
     veh = args.vehicle
     if scen_name is None:

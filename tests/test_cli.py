@@ -84,19 +84,13 @@ def modules_after_help(*args: str) -> set[str]:
     return set(json.loads(out.stderr.strip().splitlines()[-1]))
 
 
-@pytest.mark.parametrize("verb", ["", *(v for v in VERBS if v != "sitl")])
+@pytest.mark.parametrize("verb", ["", *VERBS])
 def test_help_imports_no_heavy_module(verb: str) -> None:
     """--help answers at once: no verb imports scipy, filterpy, pymavlink, matplotlib, ... to describe itself."""
     mods = modules_after_help(*([verb] if verb else []))
     assert not [m for m in HEAVY if m in mods]
     if verb:  # the verb's own arguments were built, the other verbs' were not
         assert f"tvpomdp_hil.commands.{verb}" in mods
-
-
-def test_sitl_help_imports_no_controller_numerics() -> None:
-    """The sitl verb's flags come from the SITL's own CLI (which needs pymavlink), never the controller's numerics."""
-    mods = modules_after_help("sitl")
-    assert not [m for m in ("scipy", "filterpy", "matplotlib", "tvpomdp_hil.controller") if m in mods]
 
 
 def test_help_names_are_the_registries() -> None:

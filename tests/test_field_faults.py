@@ -67,7 +67,9 @@ def test_5hz_gps_streamed_at_10hz_flies_with_repeats_and_no_rejects(tmp_path: Pa
     assert s["fixes_rejected"] == 0
     assert s["fix_rate_hz"] == pytest.approx(5.0, abs=0.05)
     assert abs(s["fixes_repeated"] - s["fixes"]) <= 2  # each reading came twice
-    assert s["decisions"] >= 5 and s["waypoints_reached"] >= 5
+    # it flies as a 10 Hz run does: the same seed at 10 Hz makes 7 decisions and reaches 13 waypoints in 60 s
+    # (measured 6 and 14 here); a run that fed repeats as evidence or stalled would fall well short
+    assert s["decisions"] >= 6 and s["waypoints_reached"] >= 10
     r = replay(log)
     assert (r["fixes"], r["fixes_repeated"], r["fixes_rejected"]) == (s["fixes"], s["fixes_repeated"], 0)
     # the evidence works from the 5 Hz fix times: the steps stay usable (about half the fixes of 10 Hz)
@@ -85,7 +87,8 @@ def test_px4_style_fixes_without_time_usec_fly(tmp_path: Path) -> None:
         s = fly(sitl, log, 60)
     assert s["fixes_rejected"] == 0 and s["fixes_repeated"] == 0
     assert s["fix_rate_hz"] == pytest.approx(10.0, abs=0.1)  # timed by the boot clock, 100 ms apart
-    assert s["decisions"] >= 5 and s["waypoints_reached"] >= 5
+    assert s["fixes"] >= 590  # every one of the ~600 fixes in 60 s is used
+    assert s["decisions"] >= 6 and s["waypoints_reached"] >= 10  # as a timestamped run (7 and 13; measured 6 and 14)
 
 
 def out_frames(log: Path) -> list[tuple[int, object]]:

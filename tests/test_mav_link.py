@@ -207,9 +207,14 @@ def test_random_garbage_never_raises(noise, n_good):
     blob = bytearray(noise)
     for f in frames:
         blob[rng.randint(0, len(blob)) if blob else 0:0] = f
-    link.feed(bytes(blob))
+    msgs = link.feed(bytes(blob))
     link.feed(b"")
-    assert link.stats.frames_in + link.stats.bad_frames >= 0  # reached: nothing raised
+    # whatever the garbage, every message handed on is a parsed MAVLink message, never more than the
+    # bytes could hold, and the parser resynchronises: after a frame's worth of zeros a good frame parses
+    assert all(m.get_type() for m in msgs)
+    assert len(msgs) <= n_good + len(noise) // 8  # a MAVLink 1 frame is at least 8 bytes
+    after = link.feed(b"\x00" * 300 + good_frames(1)[0])
+    assert [m.get_type() for m in after][-1:] == ["HEARTBEAT"]
 
 
 def test_garbage_over_udp_is_counted_and_link_keeps_working():

@@ -65,7 +65,10 @@ def test_mission_start_against_bundled_sitl(lockstep):
                     fixes.append(r.item)
                 elif isinstance(r.item, NamedValue) and r.item.name == TRUE_T_NAME:
                     true_t.append(r.item.value)
-        assert len(fixes) >= 20 and true_t and all(0.0 <= t <= 1.0 for t in true_t)
+        # usv-s2 is T = 1 - t/20 over a 900 s mission: a few seconds after arming T is still ~1 and falling
+        assert len(fixes) >= 20 and len(true_t) >= 2
+        assert all(0.98 <= t <= 1.0 for t in true_t), true_t
+        assert true_t == sorted(true_t, reverse=True), true_t
         assert v.can_command and not v.pilot_took_over
         assert "target not received last 3secs, stopping" not in [s.text for s in v.recent_statustexts()]
         assert v.hold().mode == "HOLD" and not v.disarm().armed
