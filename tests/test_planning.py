@@ -310,3 +310,24 @@ def test_decisions_are_valid_and_repeatable(k: int, du: float, dv: float, T: flo
     assert np.all(np.isfinite(d1.q_values)) and d1.value == d1.q_values.max()
     assert d1.action_index == d2.action_index and np.array_equal(d1.q_values, d2.q_values)
     assert -math.pi <= d1.course_rad < math.pi
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), n_radii=st.integers(1, 4))
+def test_crossing_rewards_over_several_radii_are_the_mean_of_single_radius_ones(seed: int, n_radii: int) -> None:
+    from tvpomdp_hil.model import Grid, LegFrame, waypoint_crossing_rewards
+
+    rng = np.random.default_rng(seed)
+    g = Grid(LegFrame(np.zeros(2), 0.3), -4.0, -8.0, 1.0, 14, 16)
+    ang = rng.uniform(-1.7, 1.7, 6)
+    L = rng.uniform(0.0, 12.0, 6)
+    disp = np.stack([L * np.cos(ang), L * np.sin(ang)], -1)
+    act, wt = np.array([0, 0, 1, 1, 2, 2]), rng.random(6)
+    wps = np.stack([rng.uniform(-4, 15, 5), rng.uniform(-8, 8, 5)], -1)
+    vals = rng.uniform(1, 10, 5)
+    radii = np.sort(rng.uniform(0.5, 5.0, n_radii))
+    rows = np.arange(g.n_along)
+    got = waypoint_crossing_rewards(rows, g, disp, act, wt, 3, wps, vals, radii)
+    want = np.mean([waypoint_crossing_rewards(rows, g, disp, act, wt, 3, wps, vals, float(r)) for r in radii], axis=0)
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    assert np.any(want != 0.0)

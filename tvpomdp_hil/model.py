@@ -477,7 +477,7 @@ def waypoint_crossing_rewards(
     n_actions: int,
     waypoints_uv: np.ndarray,
     waypoint_values: np.ndarray,
-    radius_m: float,
+    radius_m: float | np.ndarray,
 ) -> np.ndarray:
     """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
 
@@ -492,7 +492,10 @@ def waypoint_crossing_rewards(
     along any path of cells a waypoint is paid at most once net, so it needs no memory in the state.
     ``u_rows`` (sorted) are the rows of ``grid`` to evaluate. Cost is linear in the number of
     (outcome, row, waypoint) crossings: each adds to a contiguous run of cells in ``v``.
+    Several radii (a 1-D ``radius_m``) give the mean of the single-radius results, with the crossings
+    enumerated once and one running sum.
     """
+    radii = np.atleast_1d(np.asarray(radius_m, dtype=float)).ravel()
     rows = np.asarray(u_rows, dtype=np.int64)
     nr, nc = rows.size, grid.n_cross
     wps = np.asarray(waypoints_uv, dtype=float).reshape(-1, 2)
@@ -541,22 +544,27 @@ def waypoint_crossing_rewards(
         np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k]),
         np.where(x > (fl[k] + 1.0) * c + 1e-9, -1.0, -(1.0 - frac[k])),
     )
-    lo, hi = _capsule_interval(x, du[k], displacements[k, 1], radius_m)
-    # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
     vw = wps[w, 1]
-    j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
-    j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
-    j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
-    j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
-    ok = (j_lo <= j_hi) & (lo <= hi) & (share != 0.0)
-    if not np.any(ok):
+    val_all = outcome_weight[k] * share * waypoint_values[w] / radii.size
+    base_all = (outcome_action[k] * nr + r) * (nc + 1)
+    starts, ends, vals = [], [], []
+    for rad in radii:
+        lo, hi = _capsule_interval(x, du[k], displacements[k, 1], float(rad))
+        # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
+        j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
+        j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
+        j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
+        j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
+        ok = (j_lo <= j_hi) & (lo <= hi) & (share != 0.0)
+        starts.append(base_all[ok] + j_lo[ok])
+        ends.append(base_all[ok] + j_hi[ok] + 1)
+        vals.append(val_all[ok])
+    if not any(v.size for v in vals):
         return np.zeros((n_actions, nr, nc))
-    a = outcome_action[k[ok]]
-    val = outcome_weight[k[ok]] * share[ok] * waypoint_values[w[ok]]
-    base = (a * nr + r[ok]) * (nc + 1)
+    val = np.concatenate(vals)
     n = n_actions * nr * (nc + 1)
-    diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(
-        base + j_hi[ok] + 1, weights=val, minlength=n
+    diff = np.bincount(np.concatenate(starts), weights=val, minlength=n) - np.bincount(
+        np.concatenate(ends), weights=val, minlength=n
     )
     # every run closes inside its own row block, so one flat running sum fills them all
     out = np.cumsum(diff).reshape(n_actions, nr, nc + 1)

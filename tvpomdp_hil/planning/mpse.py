@@ -590,14 +590,12 @@ class MPSEPlanner:
     ) -> np.ndarray:
         """:func:`~tvpomdp_hil.model.waypoint_crossing_rewards` averaged over the aim radii: a waypoint
         passed within the inner one pays its value, and a share less per radius it falls outside.
-        Each term telescopes along a path, so the average does too (still no double credit)."""
-        out = np.zeros((n_actions, np.asarray(u_rows).size, grid.n_cross))
-        for r in self.aim_radii_m:
-            out += waypoint_crossing_rewards(
-                u_rows, grid, displacements, outcome_action, outcome_weight, n_actions,
-                waypoints_uv, waypoint_values, float(r),
-            )
-        return out / self.aim_radii_m.size
+        Each term telescopes along a path, so the average does too (still no double credit). The
+        crossings are enumerated once for all radii."""
+        return waypoint_crossing_rewards(
+            u_rows, grid, displacements, outcome_action, outcome_weight, n_actions,
+            waypoints_uv, waypoint_values, self.aim_radii_m,
+        )
 
     # ------------------------------------------------------------------------------------ backups
 
