@@ -430,7 +430,7 @@ def gps_likelihood(grid: Grid, fix_enu: np.ndarray, sigma_m: float) -> tuple[np.
 
 
 def _capsule_interval(
-    x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float
+    x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Interval of ``y`` with the point ``(x, y)`` within ``r`` of the segment ``(0,0)→(du,dv)`` (lo > hi: empty)."""
     inf = np.inf
@@ -547,24 +547,25 @@ def waypoint_crossing_rewards(
     vw = wps[w, 1]
     val_all = outcome_weight[k] * share * waypoint_values[w] / radii.size
     base_all = (outcome_action[k] * nr + r) * (nc + 1)
-    starts, ends, vals = [], [], []
-    for rad in radii:
-        lo, hi = _capsule_interval(x, du[k], displacements[k, 1], float(rad))
-        # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
-        j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
-        j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
-        j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
-        j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
-        ok = (j_lo <= j_hi) & (lo <= hi) & (share != 0.0)
-        starts.append(base_all[ok] + j_lo[ok])
-        ends.append(base_all[ok] + j_hi[ok] + 1)
-        vals.append(val_all[ok])
-    if not any(v.size for v in vals):
+    # every crossing once per radius, as one flat batch (row-major: radius, then crossing)
+    m_all = x.size
+    tile = (radii.size, 1)
+    lo, hi = _capsule_interval(
+        np.tile(x, tile), np.tile(du[k], tile), np.tile(displacements[k, 1], tile), radii[:, None]
+    )
+    # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
+    j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
+    j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
+    j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
+    j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
+    ok = (j_lo <= j_hi) & (lo <= hi) & (share != 0.0)
+    if not np.any(ok):
         return np.zeros((n_actions, nr, nc))
-    val = np.concatenate(vals)
+    base = np.broadcast_to(base_all, (radii.size, m_all))[ok]
+    val = np.broadcast_to(val_all, (radii.size, m_all))[ok]
     n = n_actions * nr * (nc + 1)
-    diff = np.bincount(np.concatenate(starts), weights=val, minlength=n) - np.bincount(
-        np.concatenate(ends), weights=val, minlength=n
+    diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(
+        base + j_hi[ok] + 1, weights=val, minlength=n
     )
     # every run closes inside its own row block, so one flat running sum fills them all
     out = np.cumsum(diff).reshape(n_actions, nr, nc + 1)

@@ -209,6 +209,21 @@ def _value_from(values: np.ndarray, stations_m: np.ndarray, gamma: float, step_l
     return out
 
 
+def _shared_moves(
+    displacements: np.ndarray, outcome_action: np.ndarray, outcome_weight: np.ndarray, n_actions: int
+) -> tuple[np.ndarray, sp.csr_matrix]:
+    """The distinct displacements ``(U, 2)`` (equal to 1 nm) of a set of reward outcomes, and the
+    ``(n_actions, U)`` matrix of their weights per result row."""
+    d = np.asarray(displacements, float).reshape(-1, 2)
+    _, first, inv = np.unique(np.round(d, 9), axis=0, return_index=True, return_inverse=True)
+    moves = d[first]
+    mix = sp.csr_matrix(
+        (np.asarray(outcome_weight, float), (np.asarray(outcome_action, np.int64), inv.ravel())),
+        shape=(n_actions, moves.shape[0]),
+    )
+    return moves, mix
+
+
 class MPSEPlanner:
     """The paper's planning strategy on the MPSE estimate ``T̂_t`` (see :mod:`tvpomdp_hil.planning`).
 
@@ -356,6 +371,7 @@ class MPSEPlanner:
         self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
         self._last_T: tuple[float, float] | None = None
         self._layout: LocalLayout | None = None
+        self._shared: dict[tuple, tuple] = {}
         self._ready = True
 
     @property
@@ -591,11 +607,25 @@ class MPSEPlanner:
         """:func:`~tvpomdp_hil.model.waypoint_crossing_rewards` averaged over the aim radii: a waypoint
         passed within the inner one pays its value, and a share less per radius it falls outside.
         Each term telescopes along a path, so the average does too (still no double credit). The
-        crossings are enumerated once for all radii."""
-        return waypoint_crossing_rewards(
-            u_rows, grid, displacements, outcome_action, outcome_weight, n_actions,
+        crossings are enumerated once for all radii, and once per distinct displacement: outcomes of
+        different actions that are the same move (the nominal of one course is a deviation node of
+        its neighbour) share one evaluation, mixed into the actions' rows by a sparse matrix."""
+        key = (id(displacements), id(outcome_action), id(outcome_weight), n_actions)
+        hit = self._shared.get(key)
+        if hit is None or hit[0] is not displacements or hit[1] is not outcome_action or hit[2] is not outcome_weight:
+            # memoised per outcome set (the planner's own are fixed after reset; the identity check
+            # keeps an id reused by a freed array from matching)
+            hit = (displacements, outcome_action, outcome_weight,
+                   *_shared_moves(displacements, outcome_action, outcome_weight, n_actions))
+            if len(self._shared) >= 8:
+                self._shared.clear()
+            self._shared[key] = hit
+        moves, mix = hit[3], hit[4]
+        per_move = waypoint_crossing_rewards(
+            u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
             waypoints_uv, waypoint_values, self.aim_radii_m,
         )
+        return (mix @ per_move.reshape(moves.shape[0], -1)).reshape(n_actions, *per_move.shape[1:])
 
     # ------------------------------------------------------------------------------------ backups
 
