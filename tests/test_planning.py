@@ -331,3 +331,46 @@ def test_crossing_rewards_over_several_radii_are_the_mean_of_single_radius_ones(
     want = np.mean([waypoint_crossing_rewards(rows, g, disp, act, wt, 3, wps, vals, float(r)) for r in radii], axis=0)
     np.testing.assert_allclose(got, want, atol=1e-9)
     assert np.any(want != 0.0)
+
+
+def test_turn_offsets_match_the_pure_slew_arc() -> None:
+    from tvpomdp_hil.planning.mpse import turn_offsets
+
+    v, w, step = 2.5, math.radians(30.0), 10.0
+    R = v / w
+    moves = np.array([[0.0, v * step], [v * step, 0.0], [0.0, -v * step], [0.0, 0.0]])
+    off = turn_offsets(moves, 0.0, step, w, None, n_samples=4001)
+    # a 90° left turn from east: the track after the arc runs north, R to the east of the move, and
+    # R(π/2 − 1) behind it; no turn, no offset; mirrored for the right turn
+    np.testing.assert_allclose(off[0], [R, -R * (math.pi / 2 - 1.0)], atol=1e-3)
+    np.testing.assert_allclose(off[1], [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(off[2], [R, R * (math.pi / 2 - 1.0)], atol=1e-3)
+    np.testing.assert_allclose(off[3], [0.0, 0.0], atol=1e-12)
+    # with the gain's exponential tail the turn ends later: further out than the pure slew
+    assert turn_offsets(moves[:1], 0.0, step, w, 1.0)[0, 0] > R
+
+
+def test_turned_root_credits_a_sharp_corner_waypoint_less_at_speed() -> None:
+    """Heading north at 2.5 m/s with a waypoint 6 m ahead-left: the straight model credits the full-speed
+    course through it; with the turn modelled from the held heading the full-speed pass misses it."""
+    from tvpomdp_hil.model import Grid, LegFrame
+
+    profile = load_profile("usv")
+    from tvpomdp_hil.missions import Mission
+
+    mission = Mission("track", np.array([[0.0, 40.0], [40.0, 40.0]]), np.zeros(2))
+    planner = MPSEPlanner()
+    planner.reset(mission, profile)
+    grid = Grid(LegFrame(np.zeros(2), math.pi / 2), 30.0, -10.0, 2.0, 10, 10)
+    i, j = 3, 2  # cell centre (u, v) = (37, -5): 3 m short of the station, 5 m right of the leg's line
+    wps = grid.frame.to_frame(np.array([[0.0, 40.0]]))
+    disp, row, weight = planner.root_outcomes
+    A = len(profile.actions)
+    straight = planner.crossing_rewards(np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]))
+    turned = planner.crossing_rewards(
+        np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]), heading_rad=math.pi / 2
+    )
+    fast = [a.index for a in profile.actions if a.speed_mps == profile.speeds.max()]
+    best_fast = max(fast, key=lambda a: straight[a, 0, j])
+    assert straight[best_fast, 0, j] > 5.0
+    assert turned[best_fast, 0, j] < straight[best_fast, 0, j] - 5.0

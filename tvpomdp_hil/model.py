@@ -478,6 +478,7 @@ def waypoint_crossing_rewards(
     waypoints_uv: np.ndarray,
     waypoint_values: np.ndarray,
     radius_m: float | np.ndarray,
+    segment_offsets: np.ndarray | None = None,
 ) -> np.ndarray:
     """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
 
@@ -493,7 +494,10 @@ def waypoint_crossing_rewards(
     ``u_rows`` (sorted) are the rows of ``grid`` to evaluate. Cost is linear in the number of
     (outcome, row, waypoint) crossings: each adds to a contiguous run of cells in ``v``.
     Several radii (a 1-D ``radius_m``) give the mean of the single-radius results, with the crossings
-    enumerated once and one running sum.
+    enumerated once and one running sum. ``segment_offsets`` ``(K, 2)`` (m, frame; optional) moves
+    each outcome's straight segment, for the radius test only, to run from the start plus its offset
+    to there plus its displacement (the straight part of a step that begins with a turn); which rows
+    cross a station, and so the telescoping, still follow the displacement alone.
     """
     radii = np.atleast_1d(np.asarray(radius_m, dtype=float)).ravel()
     rows = np.asarray(u_rows, dtype=np.int64)
@@ -550,9 +554,11 @@ def waypoint_crossing_rewards(
     # every crossing once per radius, as one flat batch (row-major: radius, then crossing)
     m_all = x.size
     tile = (radii.size, 1)
+    ou, ov = (0.0, 0.0) if segment_offsets is None else (segment_offsets[k, 0], segment_offsets[k, 1])
     lo, hi = _capsule_interval(
-        np.tile(x, tile), np.tile(du[k], tile), np.tile(displacements[k, 1], tile), radii[:, None]
+        np.tile(x - ou, tile), np.tile(du[k], tile), np.tile(displacements[k, 1], tile), radii[:, None]
     )
+    lo, hi = lo + ov, hi + ov
     # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
     j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
     j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
