@@ -120,7 +120,9 @@ def test_auto_flies_an_uploaded_mission_reports_every_item_and_replays(usv, tmp_
     assert reached_seqs == [1, 2, 3]  # MISSION_ITEM_REACHED for each item, in order
     assert res.summary["mission_items_reached"] == 3
     assert res.summary["scored_on"] == "truth" and res.summary["mae"] is None
-    assert res.summary["waypoints_reached"] >= 1 and res.summary["fixes"] > 100
+    # both intermediate waypoints truly within 3 m (the goal is scored on its own: AUTO stops on its
+    # estimate at WP_RADIUS, so the truth may end just outside, 2.4 / 3.3 / 2.4 m on seeds 0-2)
+    assert res.summary["waypoints_reached"] == 2 and res.summary["fixes"] > 100
     steps = LogReader(log, topics=[AUTO_STEP]).read_all()
     assert res.summary["decisions"] == len(steps) >= 2  # one step record per 10 s of mission time
     kinds = [r.data.get("kind") for r in LogReader(log, topics=[topics.EVENT]).read_all()]
