@@ -187,7 +187,10 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
     # "shared": courses 10° apart and clip 10°, so deviation nodes coincide with neighbours' moves
     courses, n_deep = ((-30.0, 0.0, 30.0), 2) if variant == "separate" else ((-10.0, 0.0, 10.0), 1)
     p, m = _tiny_problem(courses)
-    pl = MPSEPlanner(deep_speeds=9, deeper_speeds=9, n_quad=3, n_quad_deep=n_deep, extrapolate=False)
+    # straight moves (the brute force below takes every course at once)
+    pl = MPSEPlanner(
+        deep_speeds=9, deeper_speeds=9, n_quad=3, n_quad_deep=n_deep, extrapolate=False, model_turns=False
+    )
     pl.reset(m, p)
     tm = pl.tm
     progress = MissionProgress(next_index=1)
@@ -350,27 +353,29 @@ def test_turn_offsets_match_the_pure_slew_arc() -> None:
     assert turn_offsets(moves[:1], 0.0, step, w, 1.0)[0, 0] > R
 
 
-def test_turned_root_credits_a_sharp_corner_waypoint_less_at_speed() -> None:
-    """Heading north at 2.5 m/s with a waypoint 6 m ahead-left: the straight model credits the full-speed
-    course through it; with the turn modelled from the held heading the full-speed pass misses it."""
+def test_turn_model_credits_a_sharp_pass_at_speed_less() -> None:
+    """3 m short of a waypoint's station and 5 m right of it, on the leg's bearing: taken at once, the
+    full-speed course through the waypoint earns it; with the boat's turn modelled (~5 m radius at
+    2.5 m/s) the same pass misses, while a move along the leg keeps its credit where it had one."""
+    from tvpomdp_hil.missions import Mission
     from tvpomdp_hil.model import Grid, LegFrame
 
     profile = load_profile("usv")
-    from tvpomdp_hil.missions import Mission
-
     mission = Mission("track", np.array([[0.0, 40.0], [40.0, 40.0]]), np.zeros(2))
-    planner = MPSEPlanner()
-    planner.reset(mission, profile)
     grid = Grid(LegFrame(np.zeros(2), math.pi / 2), 30.0, -10.0, 2.0, 10, 10)
-    i, j = 3, 2  # cell centre (u, v) = (37, -5): 3 m short of the station, 5 m right of the leg's line
+    i, j = 3, 2  # cell centre (u, v) = (37, -5)
     wps = grid.frame.to_frame(np.array([[0.0, 40.0]]))
-    disp, row, weight = planner.root_outcomes
-    A = len(profile.actions)
-    straight = planner.crossing_rewards(np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]))
-    turned = planner.crossing_rewards(
-        np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]), heading_rad=math.pi / 2
-    )
+    out = {}
+    for turns in (False, True):
+        planner = MPSEPlanner(model_turns=turns)
+        planner.reset(mission, profile)
+        disp, row, weight = planner.root_outcomes
+        A = len(profile.actions)
+        out[turns] = planner.crossing_rewards(np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]))
     fast = [a.index for a in profile.actions if a.speed_mps == profile.speeds.max()]
-    best_fast = max(fast, key=lambda a: straight[a, 0, j])
-    assert straight[best_fast, 0, j] > 5.0
-    assert turned[best_fast, 0, j] < straight[best_fast, 0, j] - 5.0
+    best_fast = max(fast, key=lambda a: out[False][a, 0, j])
+    assert out[False][best_fast, 0, j] > 5.0
+    assert out[True][best_fast, 0, j] < out[False][best_fast, 0, j] - 5.0
+    # the offsets are 0 for a move along the leg: that credit is the same either way
+    along = [a.index for a in profile.actions if a.course_offset_rad == 0.0 and a.speed_mps > 0]
+    np.testing.assert_allclose(out[True][along, 0, :], out[False][along, 0, :], atol=1e-9)

@@ -136,6 +136,7 @@ class _GridPlanning:
             deep_speeds=deep_speeds,
             deeper_speeds=deeper_speeds,
             max_support=max_support,
+            model_turns=False,  # the baselines' published model: every course taken at once
         )
         self._ready = False
 

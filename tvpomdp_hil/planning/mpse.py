@@ -215,13 +215,13 @@ def turn_offsets(
     gain_per_s: float | None, n_samples: int = 64,
 ) -> np.ndarray:
     """Where each move's straight part really runs when the vehicle starts the step on ``heading_rad``
-    (rad, same frame as ``moves``): ``(U, 2)`` offsets (m) of the path's end from the move's own end.
+    (rad, same frame as ``moves``): ``(U, 2)`` offsets (m) of the track's end from the move's own end.
 
     A move ``(du, dv)`` is a course and a speed held for ``step_s``; the heading follows the autopilot's
     loop of :func:`tvpomdp_hil.rollout.heading_response` (slew at ``yaw_rate_max_rad_s`` down to the
     gain's knee, then ``e^{−k t}``; vectorised over the moves here), and the track is its integral at
     the move's speed (trapezoid on ``n_samples`` times). After the turn the track runs parallel to the
-    move, shifted by this offset: at 2.5 m/s and 30°/s a 90° turn puts it ~3 m to the outside.
+    move, shifted by this offset: at 2.5 m/s and 30°/s a 90° turn puts it ~5 m to the outside.
     Zero-length moves have no offset.
     """
     d = np.asarray(moves, float).reshape(-1, 2)
@@ -275,9 +275,8 @@ class MPSEPlanner:
     ``support_mass`` / ``max_support`` (belief cells kept for the QMDP sum), ``aim_fraction`` /
     ``aim_levels`` (the planner credits a waypoint passed within this fraction of the scored radius,
     at least one cell, in full, and by ``aim_levels`` equal steps less out to the scored radius),
-    ``model_turns`` (``True``: the root's waypoint credit follows each action's track after the turn
-    from the course commanded one step before, :func:`turn_offsets`; off by default: on the bundled
-    SITL it did not yet make the sharp-corner missions fly; ``False``: every course is taken at once).
+    ``model_turns`` (every step's waypoint credit follows the move's track after the vehicle's turn
+    from the leg's bearing, :func:`turn_offsets`; ``False``: every course is taken at once).
 
     The local model is public after :meth:`reset`, because the explicit-POMDP baselines
     (:mod:`tvpomdp_hil.planning.baselines`) plan on exactly the same one: the kernels ``tm`` /
@@ -306,7 +305,7 @@ class MPSEPlanner:
         max_support: int = 64,
         aim_fraction: float = 0.5,
         aim_levels: int = 3,
-        model_turns: bool = False,
+        model_turns: bool = True,
     ) -> None:
         self._opts = dict(
             horizon_steps=horizon_steps,
@@ -413,7 +412,6 @@ class MPSEPlanner:
         self._last_T: tuple[float, float] | None = None
         self._layout: LocalLayout | None = None
         self._shared: dict[tuple, tuple] = {}
-        self._last_course: tuple[float, float, float] | None = None  # (t_s, course ENU, speed) commanded
         self._ready = True
 
     @property
@@ -464,7 +462,6 @@ class MPSEPlanner:
         beta = reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
         if progress.done or progress.next_index >= len(self.mission.waypoints):
             a = self.profile.actions[self.stop_action]
-            self._last_course = None
             return Decision(
                 a.index, 0.0, None, _wrap(beta + a.course_offset_rad), a.speed_mps, beta, {"done": True}
             )
@@ -472,11 +469,9 @@ class MPSEPlanner:
         grid = lay.grid
         b = belief.resampled(grid).ravel()
         cells, weights = self.support(b)
-        heading = self._held_course(float(t_s))
-        q = self.root_q(lay, cells, weights, T_seq, heading)
+        q = self.root_q(lay, cells, weights, T_seq)
         best = int(np.argmax(q))
         act = self.profile.actions[best]
-        self._last_course = (float(t_s), _wrap(beta + act.course_offset_rad), act.speed_mps)
         info = {
             "T_seq": [float(x) for x in T_seq],
             "support_cells": int(cells.size),
@@ -487,17 +482,6 @@ class MPSEPlanner:
         return Decision(
             best, float(q[best]), q, _wrap(beta + act.course_offset_rad), act.speed_mps, beta, info
         )
-
-    def _held_course(self, t_s: float) -> float | None:
-        """The course (ENU) this planner commanded one decision step ago, if it did and moved: what the
-        vehicle holds as the next step begins (``None``: unknown, the turn is not modelled)."""
-        if not self.model_turns or self._last_course is None:
-            return None
-        t0, course, speed = self._last_course
-        step = self.profile.decision_step_s
-        if speed <= 0.0 or abs((t_s - t0) - step) > 0.5 * step:
-            return None
-        return course
 
     def _T_sequence(self, t_s: float, T_hat: float) -> np.ndarray:
         slope = 0.0
@@ -659,7 +643,6 @@ class MPSEPlanner:
         n_actions: int,
         waypoints_uv: np.ndarray,
         waypoint_values: np.ndarray,
-        heading_rad: float | None = None,
     ) -> np.ndarray:
         """:func:`~tvpomdp_hil.model.waypoint_crossing_rewards` averaged over the aim radii: a waypoint
         passed within the inner one pays its value, and a share less per radius it falls outside.
@@ -667,27 +650,28 @@ class MPSEPlanner:
         crossings are enumerated once for all radii, and once per distinct displacement: outcomes of
         different actions that are the same move (the nominal of one course is a deviation node of
         its neighbour) share one evaluation, mixed into the actions' rows by a sparse matrix. With
-        the vehicle's ``heading_rad`` (ENU) at the start of the step, each move's radius test runs on
-        its track after the turn (:func:`turn_offsets`): a sharp turn at speed next to a waypoint
-        misses it as the boat would, so the plan slows down or aims wide of it."""
+        ``model_turns`` the radius test runs on each move's track after its turn from the frame's
+        bearing (:func:`turn_offsets`; every step alike, so no plan gains by putting a turn off): a
+        sharp turn at speed next to a waypoint misses it as the boat would, and the plan comes in
+        along the leg, slows down or aims wide of it instead."""
         key = (id(displacements), id(outcome_action), id(outcome_weight), n_actions)
         hit = self._shared.get(key)
         if hit is None or hit[0] is not displacements or hit[1] is not outcome_action or hit[2] is not outcome_weight:
             # memoised per outcome set (the planner's own are fixed after reset; the identity check
             # keeps an id reused by a freed array from matching)
-            hit = (displacements, outcome_action, outcome_weight,
-                   *_shared_moves(displacements, outcome_action, outcome_weight, n_actions))
+            moves, mix = _shared_moves(displacements, outcome_action, outcome_weight, n_actions)
+            offsets = None
+            if self.model_turns:
+                # the vehicle starts each step on the leg's bearing: offsets are fixed in the frame
+                offsets = turn_offsets(
+                    moves, 0.0, self.profile.decision_step_s, self.profile.dynamics.yaw_rate_max_rad_s,
+                    DEFAULT_HEADING_GAIN.get(self.profile.frame, 1.0),
+                )
+            hit = (displacements, outcome_action, outcome_weight, moves, mix, offsets)
             if len(self._shared) >= 8:
                 self._shared.clear()
             self._shared[key] = hit
-        moves, mix = hit[3], hit[4]
-        offsets = None
-        if heading_rad is not None:
-            # the offset is a function of the move (its course and speed), so shared moves share it
-            offsets = turn_offsets(
-                moves, float(heading_rad) - grid.frame.bearing_rad, self.profile.decision_step_s,
-                self.profile.dynamics.yaw_rate_max_rad_s, DEFAULT_HEADING_GAIN.get(self.profile.frame, 1.0),
-            )
+        moves, mix, offsets = hit[3], hit[4], hit[5]
         per_move = waypoint_crossing_rewards(
             u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
             waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
@@ -716,13 +700,8 @@ class MPSEPlanner:
             V[self.interior] = np.where(inner_absorbing, inner_terminal, v_in)
         return lay.step_reward + g * V
 
-    def root_q(
-        self, lay: LocalLayout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray,
-        heading_rad: float | None = None,
-    ) -> np.ndarray:
-        """QMDP at the root over all actions: ``Σ_s b(s) [R(s,a) + Σ_s' T̂(s'|s,a) (r(s') + γ V_1(s'))]``;
-        with ``heading_rad`` (ENU, the course the vehicle holds now) the root's waypoint credit
-        follows each action's track after its turn (:meth:`crossing_rewards`)."""
+    def root_q(self, lay: LocalLayout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray) -> np.ndarray:
+        """QMDP at the root over all actions: ``Σ_s b(s) [R(s,a) + Σ_s' T̂(s'|s,a) (r(s') + γ V_1(s'))]``."""
         W1 = self._values_after_root(lay, T_seq)
         grid = lay.grid
         rows = cells // self.n_cross
@@ -736,7 +715,7 @@ class MPSEPlanner:
             lay.wps_uv[:, 0] <= u_rows[-1] + self.step_len_m + grid.cell_m
         )
         r_all = self.crossing_rewards(
-            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], heading_rad
+            urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near]
         )[:, rinv, cols]  # (2A, K)
         rn, rd = r_all[:A], r_all[A:]
         p = self.interior[cells]  # (K,) flat padded index
