@@ -63,7 +63,7 @@ def _assert_flown(s: dict, mission: Mission) -> None:
 # Known gaps (lockstep runs are deterministic, so these are strict): not every waypoint is reached
 # on the SITL's truth yet. Seen in the logs and on the pure planner: its action values are within ~1 %
 # of each other next to a corner, and on the SITL it cuts toward the goal, passing the waypoint
-# before it by more than the radius (square20's third corner), or into creeping and stopping short
+# before it by more than the radius (square20's third corner), or creeps and stops short
 # of a 6 m leg followed by a 126° turn back (random seed 11).
 KNOWN_GAP = pytest.mark.xfail(strict=True, reason="not every waypoint reached on truth yet (issue #10)")
 
