@@ -60,19 +60,8 @@ def _assert_flown(s: dict, mission: Mission) -> None:
     assert s["waypoints_reached"] == n - 1 and s["goal_reached"], s
 
 
-# Known gaps (lockstep runs are deterministic, so these are strict): not every waypoint is reached
-# on the SITL's truth yet. Seen in the logs and on the pure planner: its action values are within ~1 %
-# of each other next to a corner, and on the SITL it cuts toward the goal, passing the waypoint
-# before it by more than the radius (square20's third corner), or creeps and stops short
-# of a 6 m leg followed by a 126° turn back (random seed 11).
-KNOWN_GAP = pytest.mark.xfail(strict=True, reason="not every waypoint reached on truth yet (issue #10)")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "shape",
-    [pytest.param(s, marks=KNOWN_GAP) if s == "square20_north" else s for s in sorted(REAL_SHAPES)],
-)
+@pytest.mark.parametrize("shape", sorted(REAL_SHAPES))
 def test_real_ardupilot_plan_shapes_fly_on_the_usv(shape, cli_json, start_sitl, tmp_path) -> None:
     m = Mission("track", np.array(REAL_SHAPES[shape], float), np.zeros(2))
     s = fly(cli_json, start_sitl, "usv", m, tmp_path / f"{shape}.plan", 2.5)
@@ -81,7 +70,7 @@ def test_real_ardupilot_plan_shapes_fly_on_the_usv(shape, cli_json, start_sitl, 
 
 # seeded random missions: turns up to 180°, long and short legs, first leg in any direction
 RANDOM = [
-    pytest.param("usv", 11, 3, (5.0, 60.0), ".plan", marks=KNOWN_GAP),
+    ("usv", 11, 3, (5.0, 60.0), ".plan"),
     ("usv", 12, 3, (40.0, 120.0), ".waypoints"),
     ("usv", 13, 4, (5.0, 30.0), ".waypoints"),
     ("turtlebot", 21, 3, (5.0, 12.0), ".plan"),

@@ -379,3 +379,28 @@ def test_turn_model_credits_a_sharp_pass_at_speed_less() -> None:
     # the offsets are 0 for a move along the leg: that credit is the same either way
     along = [a.index for a in profile.actions if a.course_offset_rad == 0.0 and a.speed_mps > 0]
     np.testing.assert_allclose(out[True][along, 0, :], out[False][along, 0, :], atol=1e-9)
+
+
+def test_a_leg_rising_less_than_the_radius_in_the_frame_is_a_turn() -> None:
+    """The random USV mission of seed 11 as the SITL's home placed it: after a 6.6 m second leg the goal
+    lies 56 m away at 89° to the first leg's frame, its station only 0.9 m past the second waypoint's.
+    Paid by crossing, the rows past that station would be 'done' (value 0) however far from the goal,
+    and the boat waited short of the corner; as a turn, the goal is valued by its distance instead and
+    the plan heads down the leg under way."""
+    p = load_profile("usv")
+    from tvpomdp_hil.missions import Mission
+
+    wps = np.array([[-24.688, -24.363], [-25.510, -30.890], [-65.887, 7.995]])
+    m = Mission("track", wps, np.zeros(2))
+    pl = MPSEPlanner()
+    pl.reset(m, p)
+    beta = math.atan2(wps[0, 1], wps[0, 0])
+    tm = TransitionModel.from_profile(p)
+    b = GridBelief.from_fix(tm, np.array([-16.0, -1.6]), 0.6, p.planner.extent_m, beta)
+    d = pl.decide(b, 0.0, 0.5, MissionProgress(), RNG)
+    near = pl._near_waypoints(pl._layout.grid, 0)
+    assert near.turn and near.idx_all.tolist() == [0, 1, 2] and near.uv.shape[0] == 2
+    assert not pl._layout.done.any()
+    assert d.speed_mps > 0.0
+    to_wp = math.atan2(wps[0, 1] - b.mean_enu[1], wps[0, 0] - b.mean_enu[0])
+    assert abs(math.remainder(d.course_rad - to_wp, 2 * math.pi)) < math.radians(45)

@@ -609,7 +609,8 @@ class MPSEPlanner:
 
     def _near_waypoints(self, grid: Grid, next_index: int) -> _NearWaypoints:
         """The waypoints the window's crossing rewards represent: from ``next_index`` on, while their
-        stations ``u`` in the frame increase and lie within one step (plus the radius) of its far edge.
+        stations ``u`` in the frame rise by more than the reach radius from the previous one and lie
+        within one step (plus the radius) of its far edge.
 
         The crossing rule pays a waypoint on crossing its station forward, and course offsets within
         ±90° never move a row back, so only a run of increasing stations can be paid in order; and the
@@ -621,11 +622,18 @@ class MPSEPlanner:
         idx = np.arange(next_index, len(wps))
         uv = grid.frame.to_frame(wps[idx])
         reach = grid.u0 + self.n_along * self.cell + self.step_len_m + self.profile.reward.radius_m
-        # a leg the held frame can follow: its station rises and its bearing in the frame is within the
-        # actions' course span (±90° for the USV; ±30° for the rover, which cannot turn further in it)
+        # a leg the held frame can follow: its station rises by more than the reach radius and its
+        # bearing in the frame is within the actions' course span (±90° for the USV; ±30° for the rover,
+        # which cannot turn further in it). A rise within the radius (a leg near 90° to the frame, or
+        # exactly 90° up to the metres-to-degrees round trip of a mission file) is a turn: crossing the
+        # previous station all but crosses this one too, however far from it, and past the goal's
+        # station every row would be 'done' (value 0), so the plan would wait short of the corner
         du = np.diff(uv[:, 0], prepend=-np.inf)
         dv = np.diff(uv[:, 1], prepend=0.0)
-        rising = (du > 1e-9) & (np.abs(np.arctan2(dv, np.where(np.isfinite(du), du, 1.0))) <= self._max_offset + 1e-9)
+        rise_min = self.profile.reward.radius_m
+        rising = (du > rise_min) & (
+            np.abs(np.arctan2(dv, np.where(np.isfinite(du), du, 1.0))) <= self._max_offset + 1e-9
+        )
         ok = (uv[:, 0] <= reach) & rising
         n_near = int(np.argmin(ok)) if not ok.all() else idx.size
         values = self._values[idx[:n_near]]
