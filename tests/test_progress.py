@@ -73,29 +73,33 @@ def test_goal_margin_shrinks_only_the_goal_radius() -> None:
 
 
 def test_the_brain_ends_a_mission_only_when_its_estimate_is_confidently_inside_the_goal() -> None:
-    """Fixes straight along the last leg: the estimate crosses the 3 m radius before the goal counts."""
-    from tvpomdp_hil.controller import GOAL_CONFIDENCE_Z, MissionBrain
+    """Fixes straight along the last leg: the estimate crosses the 3 m radius before the goal counts, and
+    the goal counts only with the estimate within half the radius; the waypoint before it counts inside
+    the radius by GOAL_CONFIDENCE_Z sigma of the track (at most half the radius)."""
+    from tvpomdp_hil.controller import MissionBrain
 
     profile = load_profile("usv")
+    radius = profile.reward.radius_m
     m = track_mission(1, 20.0, 0.0, 100.0)  # one waypoint at 20 m, the goal at 40 m east
     brain = MissionBrain(profile, m)
     rng = np.random.default_rng(3)
-    speed, t, accepted_at = 2.5, 0.0, None
-    margins = []
+    speed, t, accepted_at, wp_at, wp_margin = 2.5, 0.0, None, None, None
+    touched_radius = False
     while t < 30.0 and accepted_at is None:
         x = speed * t
+        before = brain.scorer.progress.next_index
         brain.on_fix(t, x + rng.normal(0.0, profile.gps.sigma_m), rng.normal(0.0, profile.gps.sigma_m))
         track = brain.evidence.estimate(t)
-        margin = brain._goal_margin_m(track)
-        if brain.scorer.progress.next_index < 1:
-            assert margin == 0.0  # not on the final leg yet
-        else:
-            margins.append(margin)
+        if before == 0 and brain.scorer.progress.next_index == 1:
+            wp_at = math.hypot(track.east_m - 20.0, track.north_m)
+            wp_margin = brain._target_margin_m(track)
+        if brain.scorer.progress.next_index == 1 and math.hypot(track.east_m - 40.0, track.north_m) <= radius:
+            touched_radius = touched_radius or not brain.done
         if brain.done:
             accepted_at = math.hypot(track.east_m - 40.0, track.north_m)
         t += 0.1
+    assert wp_at is not None and 0.0 < wp_margin <= 0.5 * radius
+    assert wp_at <= radius - wp_margin + 1e-9  # the waypoint: inside by the margin its covariance asked for
     assert accepted_at is not None, "the goal was never accepted"
-    assert 0.0 < max(margins) <= 0.5 * profile.reward.radius_m
-    # accepted strictly inside the radius by the margin the covariance asked for at that moment
-    assert accepted_at <= profile.reward.radius_m - margins[-1] + 1e-9
-    assert margins[-1] > 0.0 and GOAL_CONFIDENCE_Z > 1.0
+    assert touched_radius  # the estimate was inside the radius before the goal counted ...
+    assert accepted_at <= 0.5 * radius + 1e-9  # ... which it did only within half of it

@@ -61,8 +61,10 @@ from .profiles import VehicleProfile
 from .progress import MissionScorer
 
 GOAL_CONFIDENCE_Z = 1.645
-"""The goal counts once the estimate is this many σ (of its distance to the goal) inside the radius:
-the true position is then inside with ~95 % confidence. Judged on the bare estimate, a mission
+"""A waypoint counts once the estimate is this many σ (of its distance to the waypoint) inside the
+radius, at most half the radius: the true position is then inside with ~95 % confidence. The goal,
+which ends the mission, counts only with the estimate within half the radius (the track filter's
+error when the vehicle slows down for it exceeds its σ). Judged on the bare estimate, a mission
 ends where the estimate first touches the radius, and the vehicle truly stops outside it about
 half of the time (in the 200-run sweep of ``bench/paper_tables.md`` before this rule: 42 of 80
 USV and 88 of 120 rover missions ended with the true position outside the goal radius)."""
@@ -194,16 +196,6 @@ class MissionBrain:
             # the natural clock of a real one, start at arming), at the first fix at or past it
             self.next_decision_t = 0.0
         return FixOutcome(True, "", t_s >= self.next_decision_t - 1e-9)
-
-    def _goal_margin_m(self, track: Any) -> float:
-        """``GOAL_CONFIDENCE_Z`` σ of the track's distance to the goal (m), at most half the radius.
-
-        Only on the final leg; 0 without a track (the raw fix then stands for the position).
-        """
-        wps = self.mission.waypoints
-        if track is None or self.scorer.progress.next_index < len(wps) - 1:
-            return 0.0
-        return self._target_margin_m(track)
 
     def _target_margin_m(self, track: Any) -> float:
         """``GOAL_CONFIDENCE_Z`` σ of the track's distance to the next waypoint (m), at most half the

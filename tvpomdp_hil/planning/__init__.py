@@ -24,7 +24,10 @@ waypoint is missed and the next one becomes the target). The window's *near* way
 from ``next_index`` whose stations (their ``u``) rise and lie within a step of the window's far
 edge. A near waypoint pays ``reward.waypoint`` (the goal ``reward.goal``) on the step that *crosses
 its station* forward and whose straight segment passes close to it (nominal segment, and a
-quadrature of the deviated ones: :func:`~tvpomdp_hil.model.waypoint_crossing_rewards`): in full
+quadrature of the deviated ones: :func:`~tvpomdp_hil.model.waypoint_crossing_rewards`; with
+``model_turns``, the default, each move's segment is first shifted by where the vehicle's heading
+loop really puts it after turning from the leg's bearing, so a sharp pass at speed misses as the
+vehicle would): in full
 within the aim radius (half the scored radius, at least a cell), in equal steps less out to the
 scored radius (``aim_levels`` radii in all), so plans pass near the centre with room for the
 position error the scorer on truth sees, and values stay smooth over start cells. "Crossing" is judged on the grid rows the move's mass
@@ -33,7 +36,8 @@ non-decreasing, hence a waypoint is paid at most once along any path, the state 
 progress inside the horizon, and loitering near a waypoint earns nothing. A missed waypoint does not
 block the next (the scorer's rule). Rows at or past the goal's station, when the goal ends the near
 run, are absorbing with value 0. When the run ends at a turn the held frame cannot follow (the next
-station does not rise, as at a square's corner or an out-and-back, or the next leg's bearing in
+station rises by no more than the scored radius, as at a square's corner or an out-and-back, or the
+next leg's bearing in
 the frame is beyond the actions' course span: ±90° for the USV, ±30° for the rover), the rows past
 its last station are absorbing too, valued by the terminal value below: the frame cannot follow it, and backing those
 rows up would make every plan that reaches the turn look worse than dawdling before it. A waypoint

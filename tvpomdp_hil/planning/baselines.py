@@ -760,8 +760,8 @@ class TADespotPlanner(_GridPlanning):
     Every action at the root, the reduced sets below. Options (besides the shared ones):
     ``n_scenarios`` (64), ``regularization`` λ (0.01), ``xi`` (0.95), ``obs_block`` (2 cells),
     ``max_trials`` (default 200 when no time budget), ``time_budget_s`` with ``clock``. Cost: the
-    layered bounds (≈ two MPSE backups) plus per trial one expansion (``|A_k|`` vectorised steps over
-    the node's scenarios).
+    layered bounds (≈ two MPSE backups) plus per trial one expansion (every action's step over the
+    node's scenarios in one batched call, :meth:`_GridScenarioModel.step_actions`).
     """
 
     name = "ta-despot"

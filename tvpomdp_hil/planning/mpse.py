@@ -187,8 +187,8 @@ class _NearWaypoints:
     """The waypoints of one layout: ``uv``/``values`` of the ones paid by crossing (see
     :meth:`MPSEPlanner._near_waypoints`), ``idx_all`` their indices followed by the first one that is
     not (if any), ``through_index`` the last of ``idx_all``; ``turn``: the run ends because the next
-    leg is not one the held frame can follow (a turn beyond the actions' course span), not because
-    it is out of reach."""
+    leg is not one the held frame can follow (a turn beyond the actions' course span, or a leg whose
+    station rises by no more than the reach radius), not because it is out of reach."""
 
     uv: np.ndarray
     values: np.ndarray
