@@ -102,8 +102,9 @@ def usv() -> tuple:
     return sc, load_profile(sc.vehicle)
 
 
-def fly(sc, prof, mission: Mission, log: Path, duration_s: float = 120.0, seed: int = 0):
-    with SitlProcess(["--vehicle", prof.source, "--scenario", sc.source, "--seed", str(seed), "--lockstep"]) as s:
+def fly(sc, prof, mission: Mission, log: Path, duration_s: float = 120.0, seed: int = 0, sitl_extra: tuple = ()):
+    with SitlProcess(["--vehicle", prof.source, "--scenario", sc.source, "--seed", str(seed), "--lockstep",
+                      *sitl_extra]) as s:
         return run_auto_mission(prof, mission, RunOptions(
             connect_url=s.tcp_url, duration_s=duration_s, brain=BrainSettings(seed=seed), lockstep=True,
             log_path=log, scenario=sc.name))
@@ -164,3 +165,20 @@ def test_experiment_runs_autopilot_auto_rows_beside_a_planner(tmp_path: Path) ->
     tables = res.tables_path.read_text(encoding="utf-8")
     assert "## Against the autopilot's own AUTO mode" in tables
     assert "| usv-s2 | waypoints followed |" in tables and "paired" in tables
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("habit", [("--gps-hz", "5", "--gps-repeat"), ("--gps-time-zero",)],
+                         ids=["ardupilot-repeats", "px4-time-zero"])
+def test_auto_run_judges_fixes_as_the_controller_does(usv, tmp_path: Path, habit: tuple) -> None:
+    """A real autopilot's GPS habits (repeated readings at 5 Hz, time_usec 0) cost the AUTO baseline no fix."""
+    sc, prof = usv
+    wps = np.array([[20.0, 0.0], [40.0, 10.0], [60.0, 0.0]])
+    res = fly(sc, prof, Mission("track", wps, np.zeros(2)), tmp_path / "auto.mcap", sitl_extra=habit)
+    s = res.summary
+    assert res.end_reason.startswith("mission complete"), res.end_reason
+    assert s["fixes_rejected"] == 0 and s["fixes"] > 100
+    if "--gps-repeat" in habit:
+        assert s["fix_rate_hz"] == pytest.approx(5.0, abs=0.05) and abs(s["fixes_repeated"] - s["fixes"]) <= 2
+    else:
+        assert s["fix_rate_hz"] == pytest.approx(10.0, abs=0.1) and s["fixes_repeated"] == 0

@@ -33,12 +33,13 @@ from .geodesy import GeoOrigin
 from .interrupts import critical
 from .mav import codec
 from .mav.dialect import mavlink
+from .mav.fixclock import FixClock, FixVerdict
 from .mav.link import connect
 from .mav.vehicle import EventKind, Vehicle
 from .mcaplog import topics
 from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
 from .mcaplog.writer import LogWriter
-from .metrics import AUTO_STEP, TRACK, RunMetrics, mission_to_metadata
+from .metrics import AUTO_STEP, FIX_REPEATED, TRACK, RunMetrics, mission_to_metadata
 from .missions import Mission
 from .profiles import VehicleProfile
 from .session import RunOptions, default_log_path
@@ -134,7 +135,7 @@ class AutoMissionRunner:
         self.current_seq: int | None = None
         self.end_reason = ""
         self._vehicle_ns = 0
-        self._last_fix_boot_s: float | None = None
+        self.fix_clock = FixClock()  # repeats and time_usec = 0 as the controller judges them
         self._uploading = False
         vehicle.link.add_tap(lambda frame: self.log.write_mavlink(frame.direction, frame.data, self._now_ns()))
 
@@ -306,24 +307,23 @@ class AutoMissionRunner:
     def _on_fix(self, fix: codec.Fix) -> None:
         if self.t0_boot_s is None or self.origin is None:
             return
-        t_ns = int(fix.time_usec) * 1000
-        boot_s = t_ns / 1e9
-        t = self.mission_time(boot_s)
-        reason = ""
+        timed = self.fix_clock.judge(fix)  # the controller's rules: a repeat is not a bad fix, time_usec 0 is timed
+        t = self.mission_time(timed.t_s if math.isfinite(timed.t_s) else self._now_ns() / 1e9)
+        if timed.verdict is FixVerdict.REPEAT:
+            self.emit(FIX_REPEATED, {"t_s": t, "time_usec": fix.time_usec}, self._now_ns())
+            return
+        reason = timed.reason
         if fix.fix_type < 3:
             reason = f"no 3D fix (fix_type {fix.fix_type})"
         elif not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)) or abs(fix.lat_deg) > 90 or abs(fix.lon_deg) > 180:
             reason = f"invalid coordinates ({fix.lat_deg}, {fix.lon_deg})"
-        elif fix.time_usec <= 0:
-            reason = "no timestamp (time_usec 0)"
-        elif self._last_fix_boot_s is not None and boot_s <= self._last_fix_boot_s:
-            reason = f"time went backwards ({boot_s:.3f} s after {self._last_fix_boot_s:.3f} s)"
         if reason:
             now_ns = self._now_ns()
             self.emit(topics.FIX_REJECTED, {"t_s": t, "reason": reason, "fix_type": fix.fix_type,
                                             "time_usec": fix.time_usec}, now_ns)
             return
-        self._last_fix_boot_s = boot_s
+        self.fix_clock.accept(fix, timed)
+        t_ns = int(timed.t_ns)  # type: ignore[arg-type]  # a NEW fix always has a time
         self._vehicle_ns = max(self._vehicle_ns, t_ns)
         sigma = fix.h_acc_m if fix.h_acc_m else self.profile.gps.sigma_m
         self.emit(topics.FIX, location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=sigma), t_ns)
