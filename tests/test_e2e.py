@@ -199,6 +199,27 @@ def test_mode_changed_under_it_stops_commanding(tmp_path: Path, start_sitl, run_
     assert "pilot_took_over" in [e["kind"] for e in events(log)]
 
 
+def test_takeover_to_manual_is_left_to_the_pilot(tmp_path: Path, start_sitl, run_controller,
+                                                 connect_gcs: Callable[..., Gcs]) -> None:
+    """A pilot who switches to MANUAL keeps MANUAL: the controller's end-of-mission HOLD is not sent."""
+    log = tmp_path / "manual.mcap"
+    sitl = start_sitl(["--scenario", "usv-s2", "--lockstep", *TWO_LINKS])
+    p = run_controller(sitl, "--duration", "120", log=log)
+    pilot = connect_gcs(second_link(sitl), sysid=250)
+    pilot.heartbeat(lambda m: m.custom_mode == 15 and m.base_mode & 128, timeout=60)
+    time.sleep(0.5)
+    pilot.m.mav.command_long_send(1, 1, 176, 0, 1, 0, 0, 0, 0, 0, 0)  # DO_SET_MODE MANUAL
+    s = summary_of(p, timeout=60)
+    assert "pilot took over" in s["end_reason"], s["end_reason"]
+    kinds = [e["kind"] for e in events(log)]
+    assert "pilot_took_over" in kinds and "hold" not in kinds and "hold_failed" not in kinds, kinds
+    # the vehicle's heartbeats, read until 2 s after the controller exited: once MANUAL, never anything else
+    modes: list[int] = []
+    with pytest.raises(AssertionError, match="timed out"):
+        pilot.heartbeat(lambda m: modes.append(m.custom_mode) and False, timeout=2.0)
+    assert 0 in modes and set(modes[modes.index(0):]) == {0}, modes
+
+
 @pytest.mark.parametrize(
     ("kind", "expected"),
     [(1, "coordinates"), (2, "fix_type 2"), (3, "backwards"), (4, "fix_type 0")],

@@ -385,7 +385,10 @@ class AutoMissionRunner:
     def _finish(self) -> None:
         v = self.vehicle
         try:
-            if v.state is not None and v.link_ok and v.armed:
+            # HOLD is tried whenever the vehicle was last seen armed and still ours, even with the link
+            # down (a flickering radio often carries the command; else hold_failed says so); never after
+            # a pilot took over: the mode is then theirs
+            if v.state is not None and v.armed and not v.pilot_took_over:
                 try:
                     v.hold(timeout_s=5.0)
                     self.event("hold", "vehicle left in HOLD")
