@@ -40,9 +40,8 @@ Factory = Callable[[float, int], Planner]  # (extent_m, horizon_steps) -> planne
 
 
 def grid_cells(planner: Planner) -> int:
-    """``n_along × n_cross`` of a reset planner (the MPSE planner, or a baseline's inner one)."""
-    inner = getattr(planner, "_inner", planner)
-    return int(inner.n_along * inner.n_cross)  # type: ignore[attr-defined]
+    """``n_along × n_cross`` of a reset planner's problem (:class:`~tvpomdp_hil.planning.problem.GridTVPOMDP`)."""
+    return int(planner.problem.n_interior)  # type: ignore[attr-defined]
 
 
 def extent_for(target: float, horizon: int, make: Factory, mission, profile: VehicleProfile) -> float:  # type: ignore[no-untyped-def]

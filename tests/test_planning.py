@@ -192,26 +192,27 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
         deep_speeds=9, deeper_speeds=9, n_quad=3, n_quad_deep=n_deep, extrapolate=False, model_turns=False
     )
     pl.reset(m, p)
-    tm = pl.tm
+    pb = pl.problem
+    tm = pb.tm
     progress = MissionProgress(next_index=1)
     beta = reference_bearing(m, progress)
     b0 = GridBelief.from_fix(tm, np.asarray(start, float), 0.05, 8.0, beta)
-    lay = pl.layout_for(b0, progress, beta)
+    lay = pb.layout_for(b0, progress, beta)
     g = lay.grid
     fi = g.fractional_index(g.frame.to_frame(np.asarray(start, float)))
     i0, j0 = int(round(fi[0])), int(round(fi[1]))
     onehot = np.zeros(g.shape)
     onehot[i0, j0] = 1.0
     d = pl.decide(GridBelief(tm, g, onehot), 0.0, T_hat, progress, RNG)
-    assert pl._layout is lay  # same placement
+    assert pb._layout is lay  # same placement
 
-    na, nc, M = pl.n_along, pl.n_cross, pl.margin
+    na, nc, M = pb.n_along, pb.n_cross, pb.margin
     ph, pw = na + 2 * M, nc + 2 * M
-    gamma, H = pl.gamma, pl.horizon
+    gamma, H = pb.gamma, pb.horizon
     quad = {0: deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, 3)}
     quad[1] = deviation_quadrature(p.disturbance.sigma_rad, p.disturbance.clip_rad, n_deep)
     L = 0.22 * 10.0
-    wps, vals, radii = lay.wps_uv, lay.wp_values, pl.aim_radii_m
+    wps, vals, radii = lay.wps_uv, lay.wp_values, pb.aim_radii_m
 
     def centre(i, j):  # padded index -> frame coordinates
         return np.array([g.u0 + (i - M + 0.5) * g.cell_m, g.v0 + (j - M + 0.5) * g.cell_m])
@@ -246,7 +247,7 @@ def test_value_iteration_equals_brute_force_expectimax(start, T_hat, variant) ->
             return 0.0
         T = T_hat
         off = p.actions[a].course_offset_rad
-        model = tm if depth == 0 else pl.tm_deep
+        model = tm if depth == 0 else pb.tm_deep
         th, wq = quad[min(depth, 1)]
         total = 0.0
         for kern, weight, rew in (
@@ -369,9 +370,9 @@ def test_turn_model_credits_a_sharp_pass_at_speed_less() -> None:
     for turns in (False, True):
         planner = MPSEPlanner(model_turns=turns)
         planner.reset(mission, profile)
-        disp, row, weight = planner.root_outcomes
+        disp, row, weight = planner.problem.root_outcomes
         A = len(profile.actions)
-        out[turns] = planner.crossing_rewards(np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]))
+        out[turns] = planner.problem.crossing_rewards(np.array([i]), grid, disp, row, weight, 2 * A, wps, np.array([10.0]))
     fast = [a.index for a in profile.actions if a.speed_mps == profile.speeds.max()]
     best_fast = max(fast, key=lambda a: out[False][a, 0, j])
     assert out[False][best_fast, 0, j] > 5.0
@@ -398,9 +399,9 @@ def test_a_leg_rising_less_than_the_radius_in_the_frame_is_a_turn() -> None:
     tm = TransitionModel.from_profile(p)
     b = GridBelief.from_fix(tm, np.array([-16.0, -1.6]), 0.6, p.planner.extent_m, beta)
     d = pl.decide(b, 0.0, 0.5, MissionProgress(), RNG)
-    near = pl._near_waypoints(pl._layout.grid, 0)
+    near = pl.problem.near_waypoints(pl.problem._layout.grid, 0)
     assert near.turn and near.idx_all.tolist() == [0, 1, 2] and near.uv.shape[0] == 2
-    assert not pl._layout.done.any()
+    assert not pl.problem._layout.done.any()
     assert d.speed_mps > 0.0
     to_wp = math.atan2(wps[0, 1] - b.mean_enu[1], wps[0, 0] - b.mean_enu[0])
     assert abs(math.remainder(d.course_rad - to_wp, 2 * math.pi)) < math.radians(45)

@@ -1,11 +1,17 @@
-"""Planners: one interface (:class:`Planner`), and the MPSE planner (:class:`MPSEPlanner`).
+"""Planners: one interface (:class:`Planner`), one problem (:class:`GridTVPOMDP`), several solvers.
 
 The controller calls, once per mission, ``planner.reset(mission, profile)`` and, once per decision
 step, ``planner.decide(belief, t_s, T_hat, progress, rng) -> Decision`` with the current belief
-(:class:`~tvpomdp_hil.belief.GridBelief`), the MPSE estimate ``T̂_t`` and the mission progress
+(:class:`~tvpomdp_hil.belief.GridBelief`), the estimate ``T̂_t`` and the mission progress
 (:class:`~tvpomdp_hil.progress.MissionProgress`, advanced by
 :class:`~tvpomdp_hil.progress.MissionScorer`). The decision's ``course_rad``/``speed_mps`` are the
 setpoint; ``reference_bearing_rad`` is what to pass back to ``belief.predict`` with its action.
+
+``reset`` casts the mission as a :class:`~tvpomdp_hil.planning.problem.GridTVPOMDP` (kernels,
+layout per leg, rewards, actions: the model below); ``decide`` hands it, the belief and a ``T``
+sequence to the planner's solver: QMDP over time-varying value iteration
+(:mod:`~tvpomdp_hil.planning.mpse`, also the ``oracle`` and ``nominal`` rows), or DT-POMDP,
+TA-PBVI, TA-DESPOT (:mod:`~tvpomdp_hil.planning.baselines`). No solver reads another's state.
 
 How the MPSE planner models the mission
 ---------------------------------------
@@ -103,7 +109,8 @@ from ..progress import MissionProgress
 from .base import Decision, Planner, reference_bearing
 from .baselines import BASELINES, make_baseline
 from .baselines import ESTIMATOR_FOR as _BASELINE_ESTIMATORS
-from .mpse import MPSEPlanner, T_schedule
+from .mpse import MPSEPlanner
+from .problem import GridTVPOMDP, ProblemOptions, T_schedule
 
 __all__ = [
     "BASELINES",
@@ -111,9 +118,11 @@ __all__ = [
     "PLANNERS",
     "REFERENCE_PLANNERS",
     "Decision",
+    "GridTVPOMDP",
     "MPSEPlanner",
     "MissionProgress",
     "Planner",
+    "ProblemOptions",
     "T_schedule",
     "make_planner",
     "reference_bearing",

@@ -12,17 +12,18 @@ Built by the controller loop like the MPSE planner::
 
 The shared local model
 ----------------------
-All three plan on the MPSE planner's local model of a decision (see :mod:`tvpomdp_hil.planning`),
-taken from an inner :class:`~tvpomdp_hil.planning.mpse.MPSEPlanner` (composition; nothing is
-re-derived): the leg frame and window grid, the padded cells' value-to-go heuristic (``terminal``,
-the absorbing value of cells off the window), step rewards, the absorbing "past the goal" cells,
-and the waypoint-crossing rewards of the deep action set; the kernels are
+All three are solvers of the same problem as the MPSE planner,
+:class:`~tvpomdp_hil.planning.problem.GridTVPOMDP` (see :mod:`tvpomdp_hil.planning`), built by
+each baseline for its mission with ``model_turns=False`` (their published model: every course
+taken at once): the leg frame and window grid, the padded cells' value-to-go heuristic
+(``terminal``, the absorbing value of cells off the window), step rewards, the absorbing "past the
+goal" cells, and the waypoint-crossing rewards of the deep action set; the kernels are
 :class:`~tvpomdp_hil.model.TransitionModel`'s stencils, ``T·N_a + (1−T)·D_a``. Action sets: every
-action at the root (152 for the USV), the inner planner's deep set one step below it, its deeper
-set further down (full-speed courses by default: 19 for the USV) — the reduced set below the root.
+action at the root (152 for the USV), the problem's deep set one step below it, its deeper set
+further down (full-speed courses by default: 19 for the USV) — the reduced set below the root.
 
 Time: the horizon's layers ``k = 0..H−1`` (``H`` = ``[planner].horizon_steps``) use ``T_k`` from
-:func:`~tvpomdp_hil.planning.mpse.T_schedule` — ``T̂`` plus the rate-bounded trend of the estimate
+:func:`~tvpomdp_hil.planning.problem.T_schedule` — ``T̂`` plus the rate-bounded trend of the estimate
 (``extrapolate``; DT-POMDP holds ``T̂``, as a stationary classical estimate means).
 
 Budgets: TA-PBVI and TA-DESPOT take ``time_budget_s`` (needs ``clock``, e.g. ``time.perf_counter``:
@@ -34,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,12 +43,12 @@ from scipy.special import ndtr
 
 from ..belief import GridBelief
 from ..missions import Mission
-from ..model import Grid, Stencil
 from ..profiles import VehicleProfile
 from ..progress import MissionProgress
-from .base import Decision, Planner, reference_bearing
+from .base import Decision, Planner
 from .despot import despot_search
-from .mpse import MPSEPlanner, T_schedule
+from .mpse import qmdp_root_q
+from .problem import GridTVPOMDP, LocalModel, ProblemOptions, TTrend
 
 __all__ = [
     "BASELINES",
@@ -66,50 +67,15 @@ Clock = Callable[[], float]
 # ------------------------------------------------------------------------------ shared local model
 
 
-def _action_operators(stencils: list[Stencil], na: int, nc: int, margin: int) -> list[sp.csr_matrix]:
-    """Per action, the ``(S, P)`` operator of its stencil from the interior cells onto the padded grid."""
-    pw = nc + 2 * margin
-    ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
-    base = ((ii + margin) * pw + (jj + margin)).ravel()
-    P = (na + 2 * margin) * pw
-    out = []
-    for st in stencils:
-        cols = base[:, None] + (st.di * pw + st.dj)[None, :]
-        vals = np.broadcast_to(st.w[None, :], cols.shape)
-        rows = np.repeat(np.arange(base.size), st.w.size)
-        out.append(sp.csr_matrix((vals.ravel(), (rows, cols.ravel())), shape=(base.size, P)))
-    return out
-
-
-def _flat_stencils(stencils: list[Stencil], pw: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flat padded offsets ``(A, K)``, weights ``(A, K)`` (zero-padded) and entry counts ``(A,)``."""
-    K = max(s.w.size for s in stencils)
-    off = np.zeros((len(stencils), K), np.int64)
-    w = np.zeros((len(stencils), K))
-    n = np.zeros(len(stencils), np.int64)
-    for k, s in enumerate(stencils):
-        off[k, : s.w.size] = s.di * pw + s.dj
-        w[k, : s.w.size] = s.w
-        n[k] = s.w.size
-    return off, w, n
-
-
 @dataclass
-class _Context:
-    """One decision's local model (see the module docstring)."""
+class _Context(LocalModel):
+    """One decision's local model of the problem, with the ``T`` sequence the solver plans with."""
 
-    lay: object  # the inner MPSE planner's layout
-    beta: float
-    T_seq: np.ndarray  # (H,)
-    cells: np.ndarray  # support, interior flat indices
-    weights: np.ndarray
-    padded: Grid
-    live: np.ndarray  # (P,) interior and not past the goal
-    value_at_rest: np.ndarray  # (P,) absorbing value: terminal on the padding, 0 past the goal
+    T_seq: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (H,)
 
 
 class _GridPlanning:
-    """The machinery the three baselines share: local model, layered MDP / default-policy values, root rewards."""
+    """The machinery the three baselines share: the problem, layered MDP / default-policy values, root rewards."""
 
     name = "baseline"
     estimator = "window"
@@ -127,97 +93,69 @@ class _GridPlanning:
         max_support: int = 64,
     ) -> None:
         self.extrapolate = extrapolate
-        self._inner = MPSEPlanner(
+        self.options = ProblemOptions(
             horizon_steps=horizon_steps,
             discount=discount,
             delta_max=delta_max,
             extent_m=extent_m,
-            extrapolate=False,
             deep_speeds=deep_speeds,
             deeper_speeds=deeper_speeds,
             max_support=max_support,
             model_turns=False,  # the baselines' published model: every course taken at once
         )
-        self._ready = False
+        self.problem: GridTVPOMDP | None = None
 
     # ------------------------------------------------------------------ setup
 
     def reset(self, mission: Mission, profile: VehicleProfile) -> None:
-        m = self._inner
-        m.reset(mission, profile)
+        pb = self.problem = GridTVPOMDP(mission, profile, self.options)
         self.mission, self.profile = mission, profile
-        self.H, self.gamma, self.delta_max = m.horizon, m.gamma, m.delta_max
-        self.na, self.nc, self.margin = m.n_along, m.n_cross, m.margin
-        self.pw = self.nc + 2 * self.margin
-        self.P = (self.na + 2 * self.margin) * self.pw
-        self.S = self.na * self.nc
-        self.interior = m.interior
-        self.deep = m.deep  # profile indices, rows of the layout's deep rewards
-        self.deeper_rows = m.deeper_rows  # rows of the deep set kept further down
-        tm_deep = m.tm_deep
-        self.N_ops = _action_operators([tm_deep.nominal[a] for a in self.deep], self.na, self.nc, self.margin)
-        self.D_ops = _action_operators(
-            [tm_deep.deviation[a] for a in self.deep], self.na, self.nc, self.margin
-        )
-        self.n_off, self.n_w, self.n_cnt = _flat_stencils(list(m.tm.nominal), self.pw)
-        self.d_off, self.d_w, self.d_cnt = _flat_stencils(list(m.tm.deviation), self.pw)
-        self.is_interior = np.zeros(self.P, bool)
-        self.is_interior[self.interior] = True
-        self.row_of = np.full(self.P, -1, np.int64)  # padded index -> interior flat index
-        self.row_of[self.interior] = np.arange(self.S)
-        c = profile.course_offsets
-        self.deep_offsets = c[self.deep]
-        self._last_T: tuple[float, float] | None = None
-        self._ready = True
+        self.H, self.gamma, self.delta_max = pb.horizon, pb.gamma, pb.delta_max
+        self.na, self.nc, self.margin = pb.n_along, pb.n_cross, pb.margin
+        self.pw, self.P, self.S = pb.pw, pb.n_padded, pb.n_interior
+        self.interior = pb.interior
+        self.deep = pb.deep  # profile indices, rows of the layout's deep rewards
+        self.deeper_rows = pb.deeper_rows  # rows of the deep set kept further down
+        self.N_ops, self.D_ops = pb.deep_operators
+        (self.n_off, self.n_w, self.n_cnt), (self.d_off, self.d_w, self.d_cnt) = pb.root_stencils
+        self.is_interior = pb.is_interior
+        self.row_of = pb.row_of
+        self.deep_offsets = profile.course_offsets[self.deep]
+        self._trend = TTrend(self.H, self.delta_max, profile.decision_step_s, self.extrapolate)
 
     def actions_at(self, depth: int) -> np.ndarray:
         """Profile action indices considered at ``depth`` below the root."""
-        if depth == 0:
-            return np.arange(len(self.profile.actions))
-        return self.deep if depth == 1 else self.deep[self.deeper_rows]
+        return self._problem().actions_at(depth)
 
     def _deep_rows_at(self, depth: int) -> np.ndarray:
-        return np.arange(self.deep.size) if depth <= 1 else self.deeper_rows
+        return self._problem().deep_rows_at(depth)
+
+    def _problem(self) -> GridTVPOMDP:
+        if self.problem is None:
+            raise RuntimeError("call reset(mission, profile) before decide()")
+        return self.problem
 
     # ------------------------------------------------------------------ per decision
 
     def _T_seq(self, t_s: float, T_hat: float) -> np.ndarray:
-        slope = 0.0
-        if self.extrapolate and self._last_T is not None:
-            t0, T0 = self._last_T
-            steps = (t_s - t0) / self.profile.decision_step_s
-            if steps > 0.5:
-                slope = (T_hat - T0) / steps
-        self._last_T = (t_s, T_hat)
-        return T_schedule(T_hat, slope, self.H, self.delta_max)
+        return self._trend(t_s, T_hat)
 
     def _check(self, T_hat: float) -> None:
-        if not self._ready:
-            raise RuntimeError("call reset(mission, profile) before decide()")
+        self._problem()
         if not math.isfinite(T_hat) or not 0.0 <= T_hat <= 1.0:
             raise ValueError(f"T_hat must be in [0, 1], got {T_hat}")
 
     def _finished(self, belief: GridBelief, progress: MissionProgress) -> Decision | None:
-        beta = reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
-        if progress.done or progress.next_index >= len(self.mission.waypoints):
-            a = self.profile.actions[self._inner.stop_action]
+        pb = self._problem()
+        if pb.finished(progress):
+            beta = pb.reference_bearing(belief, progress)
+            a = self.profile.actions[pb.stop_action]
             return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
         return None
 
     def _context(self, belief: GridBelief, progress: MissionProgress, T_seq: np.ndarray) -> _Context:
-        m = self._inner
-        beta = reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
-        lay = m.layout_for(belief, progress, beta)
-        b = belief.resampled(lay.grid).ravel()
-        cells, weights = m.support(b)
-        g = lay.grid
-        mg = self.margin
-        padded = Grid(
-            g.frame, g.u0 - mg * g.cell_m, g.v0 - mg * g.cell_m, g.cell_m, self.na + 2 * mg, self.pw
-        )
-        live = self.is_interior & ~lay.absorbing
-        rest = lay.terminal  # 0 past the goal
-        return _Context(lay, beta, T_seq, cells, weights, padded, live, rest)
+        local = self._problem().local(belief, progress)
+        return _Context(*(getattr(local, f.name) for f in fields(LocalModel)), T_seq=T_seq)
 
     def _layered_values(self, ctx: _Context, policy: np.ndarray | None = None) -> tuple[list, list]:
         """Backward induction over the layered states ``(cell, k)``, ``k = H..0``, on the reduced action sets.
@@ -271,7 +209,7 @@ class _GridPlanning:
         if wps.shape[0] == 0:
             target = np.tile([uv[:, 0].max() + 1.0, 0.0], (uv.shape[0], 1))
         else:
-            ahead = wps[None, :, 0] > uv[:, :1] + 0.75 * self._inner.step_len_m
+            ahead = wps[None, :, 0] > uv[:, :1] + 0.75 * self._problem().step_len_m
             j = np.where(ahead.any(axis=1), np.argmax(ahead, axis=1), wps.shape[0] - 1)
             target = wps[j]
         d = target - uv
@@ -281,7 +219,7 @@ class _GridPlanning:
 
     def _root_rewards(self, ctx: _Context, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Waypoint rewards ``(A, n)`` of every action from ``cells`` (interior): nominal and expected deviated."""
-        m = self._inner
+        m = self._problem()
         grid = ctx.lay.grid
         rows = cells // self.nc
         cols = cells % self.nc
@@ -359,7 +297,7 @@ class DTPOMDPPlanner(_GridPlanning):
         key = (progress.next_index,)
         if ep is not None and ep.n0 < n < ep.n0 + self.H and ep.key == key and self._inside(ep.ctx, belief):
             j = n - ep.n0
-            cells, w = self._inner.support(belief.resampled(ep.ctx.lay.grid).ravel())
+            cells, w = self._problem().support(belief.resampled(ep.ctx.lay.grid).ravel())
             rows = self._deep_rows_at(j)
             q = ep.Q[j][:, cells] @ w
             i = int(np.argmax(q))
@@ -370,7 +308,7 @@ class DTPOMDPPlanner(_GridPlanning):
         ctx = self._context(belief, progress, T_seq)
         _, Q = self._layered_values(ctx)
         self._epoch = _Epoch(n, key, ctx, Q)
-        q = self._inner.root_q(ctx.lay, ctx.cells, ctx.weights, T_seq)
+        q = qmdp_root_q(self._problem(), ctx.lay, ctx.cells, ctx.weights, T_seq)
         best = int(np.argmax(q))
         return self._decision(ctx, best, float(q[best]), q, {"layer": 0, "epoch_start_step": n})
 
@@ -434,7 +372,7 @@ class TAPBVIPlanner(_GridPlanning):
     def reset(self, mission: Mission, profile: VehicleProfile) -> None:
         super().reset(mission, profile)
         self._root_cost_s = 0.0
-        c = self._inner.cell
+        c = self._problem().cell
         sigma = profile.gps.sigma_m / math.sqrt(max(1, self.obs_fixes))
         R = max(1, min(self.margin - 1, int(math.ceil(3.0 * sigma / c))))
         i = np.arange(-R, R + 1)
