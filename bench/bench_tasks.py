@@ -1,0 +1,84 @@
+"""Screen task geometries in seconds: each scenario × planner × seed flown by the pure step-wise simulator.
+
+    .venv/bin/python bench/bench_tasks.py --scenario rover-s2 --planners oracle,nominal --seeds 6
+    .venv/bin/python bench/bench_tasks.py --scenario usv-s1,usv-s2 --scenario my-task.toml --seeds 8
+
+Every run is :func:`tvpomdp_hil.simulate.simulate` (the controller's brain in the loop, the SITL's
+disturbance model, no MAVLink; see its docstring for how it differs from the SITL). Prints, per
+scenario, each planner's task metric (USV: waypoints reached, rover: cost incurred, as the
+experiment tables) as mean ± 95 % half-width, and the paired gap of the first planner minus the
+second (default ``oracle − nominal``: what knowing ``T_t`` is worth on this task) with its 95 %
+interval and ``|gap| / half-width`` — issue #9's bar is 3 in every time-varying scenario — then the
+CPU seconds per run. Seed ``k`` gives every planner the same disturbance draws (paired). A
+screening figure: the SITL run (``tvpomdp-hil experiment``) is the measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from tvpomdp_hil.brain import BrainSettings
+from tvpomdp_hil.experiment.report import mean_ci, paired_difference
+from tvpomdp_hil.experiment.spec import TASK_METRIC
+from tvpomdp_hil.profiles import load_profile
+from tvpomdp_hil.scenarios import load_scenario
+from tvpomdp_hil.simulate import SimResult, simulate
+
+
+def run_one(scenario: str, planner: str, seed: int) -> SimResult:
+    """One simulated mission of ``scenario`` flown by ``planner`` on seed ``seed``."""
+    sc = load_scenario(scenario)
+    profile = load_profile(sc.vehicle)
+    return simulate(
+        profile, sc.mission, sc.schedule, BrainSettings(planner=planner, seed=seed), np.random.default_rng(seed),
+        duration_s=sc.duration_s, gps_sigma_m=sc.gps_sigma_m, gps_rate_hz=sc.gps_rate_hz,
+        period_s=sc.disturbance_period_s,
+    )
+
+
+def _fmt(mean: float, half: float | None) -> str:
+    return f"{mean:8.2f} ± {half:5.2f}" if half is not None else f"{mean:8.2f} ±   n/a"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", action="append", required=True,
+                    help="bundled name or TOML path; comma-separated and/or repeated")
+    ap.add_argument("--planners", default="oracle,nominal", help="comma-separated; the gap is first − second")
+    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--first-seed", type=int, default=0)
+    args = ap.parse_args()
+    scenarios = [s for arg in args.scenario for s in arg.split(",") if s]
+    planners = [p for p in args.planners.split(",") if p]
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    for name in scenarios:
+        kind = load_profile(load_scenario(name).vehicle).kind
+        key, label = TASK_METRIC[kind]
+        per: dict[str, dict[int, float]] = {}
+        cpu: list[float] = []
+        for pl in planners:
+            per[pl] = {}
+            for seed in seeds:
+                c0 = time.process_time()
+                per[pl][seed] = run_one(name, pl, seed).metric(key)
+                cpu.append(time.process_time() - c0)
+        print(f"{name} ({label}, {len(seeds)} seeds, {np.mean(cpu):.1f} s CPU per run)")
+        for pl in planners:
+            m, h, _ = mean_ci(per[pl].values())
+            print(f"  {pl:12s} {_fmt(m, h)}")
+        if len(planners) >= 2:
+            a, b = planners[:2]
+            gap, half, n, method = paired_difference(per[a], per[b])
+            if half is None or (half == 0.0 and gap == 0.0):
+                ratio = "n/a"
+            else:
+                ratio = f"{abs(gap) / half:.1f}" if half > 0.0 else "inf"
+            hw = f"{half:.2f}" if half is not None else "n/a"
+            print(f"  gap {a} − {b}: {gap:+.2f} ± {hw} (95 %, {method}, n={n}); |gap|/half-width {ratio}")
+
+
+if __name__ == "__main__":
+    main()
