@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import io
 import math
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TextIO
 
 from tvpomdp_hil.errors import ConfigError, TvpomdpError
 
@@ -163,7 +164,7 @@ def param_assignments(args: argparse.Namespace) -> dict[str, float]:
     return o
 
 
-def build_server(args: argparse.Namespace) -> SitlServer:
+def build_server(args: argparse.Namespace, out: TextIO | None = None) -> SitlServer:
     from tvpomdp_hil.profiles import load_profile
     from tvpomdp_hil.scenarios import Home, load_scenario
 
@@ -206,12 +207,55 @@ def build_server(args: argparse.Namespace) -> SitlServer:
         epoch_us=None if args.epoch is None else int(args.epoch * 1e6),
         signing_key=None if args.signing_key is None else load_key(args.signing_key),
         gps_repeat=args.gps_repeat, gps_time_zero=args.gps_time_zero, reboots=reboot_windows(args),
+        **({} if out is None else {"out": out}),
     )
     return SitlServer(cfg, opts)
 
 
 def run(args: argparse.Namespace) -> int:
     return build_server(args).run()
+
+
+class InprocSitl:
+    """A lockstep SITL inside this process, served on ``inproc:NAME`` (same flags as ``python -m sitl``).
+
+    >>> with InprocSitl(["--vehicle", "usv", "--lockstep"], name="demo") as sitl:   # doctest: +SKIP
+    ...     link = connect(sitl.url)   # "inproc:demo"
+
+    No thread and no socket: the SITL runs whenever the client waits for input (its TIMESYNC
+    request steps the simulation), so it needs ``--lockstep``. What it would print goes to
+    :attr:`lines` instead of stdout. With ``--signing-key`` the SITL's first link (ArduPilot's
+    channel 0, which accepts unsigned input) is ``inproc:NAME-serial0`` and :attr:`url` the second,
+    where signing is enforced, as the demo does with two TCP links.
+    """
+
+    def __init__(self, args: Sequence[str], *, name: str = "sitl") -> None:
+        a = list(args)
+        if "--link" in a:
+            raise ConfigError("InprocSitl: give no --link (it serves inproc:NAME only)")
+        if "--lockstep" not in a:
+            raise ConfigError("an in-process SITL runs in lockstep only: add --lockstep")
+        parser = argparse.ArgumentParser(prog="sitl (in-process)")
+        add_arguments(parser)
+        links = ["--link", f"inproc:{name}-serial0"] if "--signing-key" in a else []
+        self.args = parser.parse_args([*a, *links, "--link", f"inproc:{name}"])
+        self.url = f"inproc:{name}"
+        self._out = io.StringIO()
+        self.server: SitlServer | None = None
+
+    @property
+    def lines(self) -> list[str]:
+        return self._out.getvalue().splitlines()
+
+    def __enter__(self) -> InprocSitl:
+        self.server = build_server(self.args, out=self._out)
+        self.server.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -4,6 +4,9 @@
   stream rates, like a separate ArduPilot serial port). A client that goes away is dropped quietly.
 - ``udpin:HOST:PORT`` (also ``udp:``) binds; one channel answering every peer that has written to it.
 - ``udpout:HOST:PORT`` sends to a fixed address; replies to its socket are read too.
+- ``inproc:NAME`` listens for clients in this process (:mod:`tvpomdp_hil.transport.pipe`); each
+  client is its own channel, as on ``tcpin``. The SITL runs when a client waits for input
+  (:meth:`sitl.server.SitlServer.pump`), so it needs no loop or thread of its own.
 
 Port 0 binds an ephemeral port; :attr:`Endpoint.bound` gives the real address. Bytes that do not
 parse are counted per channel (:attr:`Channel.bad_bytes`), never raised.
@@ -17,6 +20,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from tvpomdp_hil.errors import LinkError
+from tvpomdp_hil.transport import pipe
 
 from .mavlink import mavlink, new_codec
 from .streams import StreamTable
@@ -28,16 +32,20 @@ MAX_DATAGRAM = 1400  # frames are batched per tick; a datagram carries whole fra
 
 @dataclass(frozen=True)
 class LinkSpec:
-    kind: str  # tcpin | udpin | udpout
+    kind: str  # tcpin | udpin | udpout | inproc (host is then the pipe's name)
     host: str
     port: int
 
     def __str__(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
+        return f"inproc:{self.host}" if self.kind == "inproc" else f"{self.kind}:{self.host}:{self.port}"
 
 
 def parse_link(text: str) -> LinkSpec:
-    """Parse ``tcpin:HOST:PORT`` / ``udpin:`` / ``udp:`` / ``udpout:``; errors name the value."""
+    """Parse ``tcpin:HOST:PORT`` / ``udpin:`` / ``udp:`` / ``udpout:`` / ``inproc:NAME``; errors name the value."""
+    if text.strip().startswith("inproc:"):
+        from tvpomdp_hil.transport import parse_url
+
+        return LinkSpec("inproc", parse_url(text.strip()).device, 0)
     parts = text.strip().split(":")
     if len(parts) != 3:
         raise LinkError(f"--link {text!r}: expected KIND:HOST:PORT, e.g. tcpin:127.0.0.1:5760")
@@ -327,8 +335,68 @@ class UdpEndpoint(Endpoint):
         self.sock.close()
 
 
+class InprocEndpoint(Endpoint):
+    """``inproc:NAME``: clients in this process over in-memory pipes; :meth:`read_all` instead of a selector."""
+
+    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
+                 on_channel: Callable[[Channel], None] | None = None) -> None:
+        super().__init__(spec, sel, gps_interval_us, on_channel)
+        self.listener = pipe.listen(spec.host)
+        self.bound = (spec.host, 0)
+        self._ends: dict[int, pipe.PipeEnd] = {}  # id(channel) -> its server end
+        self._n = 0
+
+    @property
+    def url(self) -> str:
+        return self.listener.url
+
+    def set_pump(self, pump: Callable[[], None]) -> None:
+        """What a waiting client runs: the server's :meth:`~sitl.server.SitlServer.pump`."""
+        self.listener.pump = pump
+
+    def read_all(self) -> Iterator[tuple[Channel, bytes]]:
+        """Accept new clients, then every channel's bytes received since the last call."""
+        for end in self.listener.accept():
+            self._n += 1
+            ch = self.new_channel(f"inproc:{self.spec.host}#{self._n}")
+            ch.last_peer = ("inproc", self._n)
+            self._ends[id(ch)] = end
+        for ch in list(self.channels):
+            end = self._ends[id(ch)]
+            if end.eof:
+                self.drop(ch)
+                continue
+            data = end.recv()
+            if data:
+                yield ch, data
+
+    def drop(self, ch: Channel) -> None:
+        ch.alive = False
+        end = self._ends.pop(id(ch), None)
+        if end is not None:
+            end.close()
+        if ch in self.channels:
+            self.channels.remove(ch)
+
+    def flush(self, ch: Channel) -> None:
+        if not ch.pending:
+            return
+        data = b"".join(ch.pending)
+        ch.pending.clear()
+        end = self._ends.get(id(ch))
+        if ch.alive and end is not None:
+            end.write(data)
+
+    def close(self) -> None:
+        for ch in list(self.channels):
+            self.drop(ch)
+        self.listener.close()
+
+
 def open_endpoint(spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
                   on_channel: Callable[[Channel], None] | None = None) -> Endpoint:
+    if spec.kind == "inproc":
+        return InprocEndpoint(spec, sel, gps_interval_us, on_channel)
     if spec.kind == "tcpin":
         return TcpInEndpoint(spec, sel, gps_interval_us, on_channel)
     return UdpEndpoint(spec, sel, gps_interval_us, on_channel)

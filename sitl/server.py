@@ -27,7 +27,7 @@ from typing import TextIO
 from .autopilot import Mode
 from .faults import LinkFaultConfig, LinkFaults
 from .handlers import MessageHandlers
-from .links import Channel, Endpoint, LinkSpec, open_endpoint
+from .links import Channel, Endpoint, InprocEndpoint, LinkSpec, open_endpoint
 from .mavlink import mavlink
 from .missionproto import MissionProtocol
 from .signing import Signing
@@ -90,6 +90,9 @@ class SitlServer(MessageHandlers):
         self.endpoints: list[Endpoint] = []
         for spec in opts.links:
             self.endpoints.append(open_endpoint(spec, self.sel, gps_iv, self._on_new_channel))
+        self._inproc = [ep for ep in self.endpoints if isinstance(ep, InprocEndpoint)]
+        for ep in self._inproc:
+            ep.set_pump(self.pump)
         self.mission = MissionProtocol(self.send, self._home_item, self._mission_changed, self._guided_goto)
         self.counters = Counters()
         self._out_q: list[tuple[int, int, Channel, bytes]] = []  # delayed outgoing (due µs)
@@ -107,6 +110,8 @@ class SitlServer(MessageHandlers):
         self._silent_until_us: int | None = None
         self._wall0 = time.monotonic()
         self._sim0_us = 0
+        self._wall_start = self._wall0
+        self._cpu_start = time.process_time()
 
     def _on_new_channel(self, ch: Channel) -> None:
         ch.link_id = self._n_channels
@@ -310,6 +315,17 @@ class SitlServer(MessageHandlers):
                 self._receive(ch, data)
         self.flush()
 
+    def pump(self) -> None:
+        """Handle what in-process clients wrote (``inproc:`` links), then put the answers in their pipes.
+
+        A waiting client calls this (see :mod:`tvpomdp_hil.transport.pipe`); in lockstep its TIMESYNC
+        request advances the simulation here, synchronously, exactly as :meth:`poll` would on a socket.
+        """
+        for ep in self._inproc:
+            for ch, data in list(ep.read_all()):
+                self._receive(ch, data)
+        self.flush()
+
     def _receive(self, ch: Channel, data: bytes) -> None:
         before = ch.bad_bytes
         peer = (id(ch), ch.last_peer)
@@ -347,19 +363,40 @@ class SitlServer(MessageHandlers):
             return True
         return o.max_wall_s is not None and time.monotonic() - wall0 >= o.max_wall_s
 
-    def run(self) -> int:
-        """Serve until stopped; returns the exit status."""
+    def start(self) -> None:
+        """Print the links and ``ready``, start the clocks; in lockstep put the boot heartbeat out."""
         out = self.opts.out
         for ep in self.endpoints:
             print(f"sitl: link {ep.url}", file=out)
         print(f"sitl: ready ({'lockstep' if self.opts.lockstep else f'speedup {self._speedup:g}'})", file=out, flush=True)
-        old = {s: signal.signal(s, self.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
-        wall0 = time.monotonic()
-        cpu0 = time.process_time()
+        self._wall_start = time.monotonic()
+        self._cpu_start = time.process_time()
         self.set_speedup(self._speedup)
+        if self.opts.lockstep:
+            self._announce_boot()
+
+    def stop(self) -> None:
+        """Print the ``stopped`` line and close every link."""
+        wall = time.monotonic() - self._wall_start
+        cpu = time.process_time() - self._cpu_start
+        sim_s = self.sim.now_s
+        c = self.counters
+        print(
+            f"sitl: stopped at sim {sim_s:.3f} s after {wall:.3f} s wall ({sim_s / max(wall, 1e-9):.1f} sim-s/wall-s, "
+            f"{sim_s / max(cpu, 1e-9):.1f} sim-s/cpu-s); rx {c.rx_msgs} tx {c.tx_frames} bad-bytes {c.bad_bytes} "
+            f"ignored {c.ignored}",
+            file=self.opts.out, flush=True,
+        )
+        for ep in self.endpoints:
+            ep.close()
+
+    def run(self) -> int:
+        """Serve until stopped; returns the exit status."""
+        old = {s: signal.signal(s, self.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
+        self.start()
+        wall0 = self._wall_start
         try:
             if self.opts.lockstep:
-                self._announce_boot()
                 while not self._done(wall0):
                     self.poll(0.2)
             else:
@@ -367,18 +404,7 @@ class SitlServer(MessageHandlers):
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
-            wall = time.monotonic() - wall0
-            cpu = time.process_time() - cpu0
-            sim_s = self.sim.now_s
-            c = self.counters
-            print(
-                f"sitl: stopped at sim {sim_s:.3f} s after {wall:.3f} s wall ({sim_s / max(wall, 1e-9):.1f} sim-s/wall-s, "
-                f"{sim_s / max(cpu, 1e-9):.1f} sim-s/cpu-s); rx {c.rx_msgs} tx {c.tx_frames} bad-bytes {c.bad_bytes} "
-                f"ignored {c.ignored}",
-                file=out, flush=True,
-            )
-            for ep in self.endpoints:
-                ep.close()
+            self.stop()
         return 0
 
     def _announce_boot(self) -> None:

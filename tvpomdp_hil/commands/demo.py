@@ -1,4 +1,5 @@
-"""``tvpomdp-hil demo``: the bundled SITL as its own process, the MPSE mission against it, a summary."""
+"""``tvpomdp-hil demo``: the bundled SITL (its own process, or in this one with ``--transport inproc``),
+the MPSE mission against it, a summary."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from ..errors import TvpomdpError
+from ..errors import ConfigError, TvpomdpError
 from ._common import (
     add_brain_arguments,
     add_duration_argument,
@@ -33,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speedup", type=float, default=0.0, metavar="K",
                    help="0 (default): lockstep, as fast as the controller answers and the same on any machine; "
                         "K > 0: the SITL runs K x real time")
+    p.add_argument("--transport", choices=("process", "inproc"), default="process",
+                   help="process (default): the SITL in its own process over loopback TCP; inproc: the SITL in "
+                        "this process, MAVLink bytes handed over in memory (lockstep only; same results, faster)")
     add_duration_argument(p)
     p.add_argument("--log", default=None, metavar="PATH", help="MCAP log path (default logs/<time>-...mcap)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="sign the link (SITL and controller)")
@@ -45,21 +49,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sitl.testing import SitlProcess  # the SITL's own launcher: it runs in a separate process
-
     from ..session import RunOptions, parse_signing_key, run_mission
 
     profile, scenario = resolve_vehicle_and_scenario(args.vehicle, args.scenario)
     settings = brain_settings(args)
     duration = mission_duration(args, scenario)
     lockstep = args.speedup <= 0
+    inproc = args.transport == "inproc"
+    if inproc and not lockstep:
+        raise ConfigError("--transport inproc runs in lockstep only: leave --speedup at 0")
     sitl_args = ["--vehicle", profile.source, "--scenario", scenario.source, "--seed", str(args.seed),
                  "--max-wall-s", "1800"]
     sitl_args += ["--lockstep"] if lockstep else ["--speedup", str(args.speedup)]
     if args.signing_key:
         # the SITL's first link is ArduPilot's channel 0 (USB), which accepts unsigned traffic; the
-        # controller connects to a second one, where signing is enforced
-        sitl_args += ["--signing-key", args.signing_key, "--link", "tcpin:127.0.0.1:0", "--link", "tcpin:127.0.0.1:0"]
+        # controller connects to a second one, where signing is enforced (InprocSitl does the same)
+        sitl_args += ["--signing-key", args.signing_key]
+        if not inproc:
+            sitl_args += ["--link", "tcpin:127.0.0.1:0", "--link", "tcpin:127.0.0.1:0"]
     key = parse_signing_key(args.signing_key)
     bar = None if args.no_progress else tqdm(total=round(duration), unit="s", desc=f"{scenario.name} {settings.planner}",
                                               file=sys.stderr, dynamic_ncols=True)
@@ -75,9 +82,10 @@ def run(args: argparse.Namespace) -> int:
             bar.update(n - bar.n)
 
     try:
-        with live_view(args.live) as live, SitlProcess(sitl_args) as sitl:
+        with live_view(args.live) as live, _sitl(sitl_args, inproc) as sitl:
             options = RunOptions(
-                connect_url=("tcp:" + sitl.links[1].split(":", 1)[1]) if args.signing_key else sitl.tcp_url,
+                connect_url=sitl.url if inproc else (
+                    ("tcp:" + sitl.links[1].split(":", 1)[1]) if args.signing_key else sitl.tcp_url),
                 duration_s=duration, brain=settings, lockstep=lockstep,
                 speedup=args.speedup if not lockstep else 1.0, signing_key=key,
                 log_path=Path(args.log) if args.log else None, scenario=scenario.name,
@@ -98,3 +106,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"log: {result.log_path}")
         print(f"replay it: tvpomdp-hil replay {result.log_path} --plot {Path(result.log_path).with_suffix('.png')}")
     return 0
+
+
+def _sitl(sitl_args: list[str], inproc: bool) -> Any:
+    """The SITL's own launcher: a separate process, or :class:`sitl.cli.InprocSitl` in this one."""
+    if inproc:
+        import os
+
+        from sitl.cli import InprocSitl
+
+        return InprocSitl(sitl_args, name=f"demo-{os.getpid()}")
+    from sitl.testing import SitlProcess
+
+    return SitlProcess(sitl_args)

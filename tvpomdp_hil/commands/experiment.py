@@ -1,7 +1,8 @@
 """``tvpomdp-hil experiment``: the paper's Tables I and II (or a user's scenarios) as SITL missions.
 
-Every scenario × planner × seed is a real mission: its own lockstep SITL process and the
-controller in a worker process, over MAVLink on loopback. Exit status: 0 when every run
+Every scenario × planner × seed is a real mission in a worker process: the lockstep SITL and the
+controller in it over in-memory MAVLink pipes (``--transport inproc``, the default), or the SITL as
+its own process over loopback TCP (``--transport process``); both give the same figures. Exit status: 0 when every run
 completed, 1 when some failed (each is recorded with its error; the sweep still finishes and
 writes everything), 2 for a usage error.
 """
@@ -48,6 +49,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wall-time limit of one run (default: its mission time + 120 s)")
     p.add_argument("--retries", type=int, default=1, metavar="R",
                    help="attempts after a transient failure of a run (default 1; lockstep: same figures)")
+    p.add_argument("--transport", choices=("inproc", "process"), default=None,
+                   help="inproc (default): SITL and controller in one worker process, MAVLink bytes handed over in "
+                        "memory; process: the SITL as its own process over loopback TCP (same results). Sets "
+                        "TVPOMDP_EXPERIMENT_TRANSPORT for the local pool's workers")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary of the sweep as the last line")
@@ -57,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     from ..experiment import ExperimentConfig, run_experiment
     from ..experiment.spec import load_planner_options
 
+    if args.transport is not None:  # read by each worker process (experiment.worker.transport_choice)
+        os.environ["TVPOMDP_EXPERIMENT_TRANSPORT"] = args.transport
     table = args.table if args.table is not None else (None if args.scenario else "all")
     planners = [s.strip() for s in args.planners.split(",") if s.strip()] if args.planners else None
     cfg = ExperimentConfig(

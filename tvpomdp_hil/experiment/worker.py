@@ -1,4 +1,9 @@
-"""One run of a sweep, in a process of its own: the SITL (lockstep) as its child, the controller here.
+"""One run of a sweep, in a process of its own: the lockstep SITL and the controller both in it
+(``inproc``, the default) or the SITL as its child process over loopback TCP (``process``).
+
+The transport is read from the environment variable :data:`TRANSPORT_ENV` (``inproc`` or
+``process``; ``experiment --transport`` sets it for the local pool). Both give the same logs for
+the same spec (tests/test_inproc.py); ``inproc`` hands the MAVLink bytes over in memory.
 
 :func:`execute` is what a scheduler calls (a local pool thread or a Dask task): it starts
 ``python -m tvpomdp_hil.experiment.worker`` in a new process group, hands it the spec as JSON on
@@ -34,6 +39,8 @@ if TYPE_CHECKING:
     from ..scenarios import Scenario
 
 ROW_PREFIX = "EXPERIMENT-ROW "
+TRANSPORT_ENV = "TVPOMDP_EXPERIMENT_TRANSPORT"
+TRANSPORTS = ("inproc", "process")
 MAX_TRACK_POINTS = 1500
 
 _live: set[subprocess.Popen[str]] = set()
@@ -111,9 +118,27 @@ def _fly(spec: RunSpec, t0: float) -> dict[str, Any]:
         return _fly_files(spec, t0, load_scenario(scenario_path), load_profile(profile_path))
 
 
-def _fly_files(spec: RunSpec, t0: float, scenario: Scenario, profile: VehicleProfile) -> dict[str, Any]:
+def transport_choice() -> str:
+    """``inproc`` or ``process`` from :data:`TRANSPORT_ENV` (default ``inproc``); ConfigError if unknown."""
+    from ..errors import ConfigError
+
+    value = os.environ.get(TRANSPORT_ENV, "inproc").strip() or "inproc"
+    if value not in TRANSPORTS:
+        raise ConfigError(f"{TRANSPORT_ENV}={value!r}: must be one of {', '.join(TRANSPORTS)}")
+    return value
+
+
+def _sitl(sitl_args: list[str], transport: str, run_id: str) -> Any:
+    if transport == "inproc":
+        from sitl.cli import InprocSitl
+
+        return InprocSitl(sitl_args, name=f"run-{os.getpid()}-{abs(hash(run_id)) % 10**8}")
     from sitl.testing import SitlProcess
 
+    return SitlProcess(sitl_args)
+
+
+def _fly_files(spec: RunSpec, t0: float, scenario: Scenario, profile: VehicleProfile) -> dict[str, Any]:
     from ..controller import BrainSettings
     from ..session import RunOptions, run_mission
     from .spec import AUTO_PLANNER, with_clock
@@ -129,8 +154,9 @@ def _fly_files(spec: RunSpec, t0: float, scenario: Scenario, profile: VehiclePro
     Path(spec.log_path).parent.mkdir(parents=True, exist_ok=True)
     sitl_args = ["--vehicle", profile.source, "--scenario", scenario.source, "--seed", str(spec.seed),
                  "--lockstep", "--max-wall-s", str(spec.wall_limit_s + GRACE_S)]
-    with SitlProcess(sitl_args) as sitl:
-        options = RunOptions(connect_url=sitl.tcp_url, duration_s=spec.duration_s, brain=settings, lockstep=True,
+    transport = transport_choice()
+    with _sitl(sitl_args, transport, spec.run_id) as sitl:
+        options = RunOptions(connect_url=sitl.url if transport == "inproc" else sitl.tcp_url, duration_s=spec.duration_s, brain=settings, lockstep=True,
                              log_path=Path(spec.log_path), scenario=scenario.name,
                              extra_metadata={"experiment_run": spec.run_id})
         if spec.planner == AUTO_PLANNER:  # the autopilot flies the mission itself (no brain runs)

@@ -1,8 +1,9 @@
 """The one place in the project that opens MAVLink links.
 
 :func:`connect` takes mavutil-style strings (``udpin:H:P``, ``udpout:H:P``, ``udp:H:P``,
-``tcp:H:P``, ``tcpin:H:P``, ``/dev/ttyUSB0,57600`` or ``/dev/ttyUSB0`` with ``baud=``) and returns a
-:class:`Link`. pymavlink's ``mavutil`` is used only as a transport (sockets, serial ports, UDP client
+``tcp:H:P``, ``tcpin:H:P``, ``/dev/ttyUSB0,57600`` or ``/dev/ttyUSB0`` with ``baud=``), or
+``inproc:NAME`` for a server in this process (:mod:`tvpomdp_hil.transport.pipe`: bytes handed over in
+memory, the server run whenever the Link waits), and returns a :class:`Link`. pymavlink's ``mavutil`` is used only as a transport (sockets, serial ports, UDP client
 tracking); framing, parsing and packing are done by the Link's own MAVLink 2 ``ardupilotmega``
 parser, so that:
 
@@ -13,13 +14,13 @@ parser, so that:
 * the process-global dialect switch of ``mavutil.recv_msg`` never runs (see
   :mod:`tvpomdp_hil.mav.dialect`).
 
-A Link never spawns threads: :meth:`Link.recv` waits with ``select`` up to the given timeout.
+A Link never spawns threads: :meth:`Link.recv` waits with ``select`` up to the given timeout (on a
+pipe: runs the in-process server, then sleeps briefly if it had nothing to say).
 """
 
 from __future__ import annotations
 
 import os
-import re
 import select
 import time
 from collections import deque
@@ -31,14 +32,13 @@ from typing import Any, Literal
 from tvpomdp_hil.errors import LinkError
 from tvpomdp_hil.mav.dialect import mavlink, mavutil, new_parser
 from tvpomdp_hil.signing import harden_replay_window
+from tvpomdp_hil.transport import LinkAddress, parse_url
 
 Direction = Literal["in", "out"]
 Tap = Callable[["RawFrame"], None]
 
 READ_CHUNK = 4096
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp epoch
-_HOST_PORT = re.compile(r"^(?P<host>[^:\s]*):(?P<port>\d{1,5})$")
-_NETWORK_SCHEMES = ("udpin", "udpout", "udp", "tcpin", "tcp")
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,51 +70,6 @@ class LinkStats:
     send_errors: int = 0
     tap_errors: int = 0
     last_error: str = ""
-
-
-@dataclass(frozen=True, slots=True)
-class LinkAddress:
-    """A validated connection string."""
-
-    url: str
-    kind: Literal["udpin", "udpout", "udp", "tcpin", "tcp", "serial"]
-    device: str
-    baud: int | None = None
-
-
-def parse_url(url: str, *, baud: int | None = None) -> LinkAddress:
-    """Validate a mavutil-style connection string; raise :class:`LinkError` naming it if bad."""
-    if not isinstance(url, str) or not url.strip():
-        raise LinkError(f"MAVLink URL {url!r}: empty; expected e.g. udpin:0.0.0.0:14550 or /dev/ttyUSB0,57600")
-    url = url.strip()
-    scheme, sep, rest = url.partition(":")
-    if sep and scheme in _NETWORK_SCHEMES:
-        m = _HOST_PORT.match(rest)
-        if not m:
-            raise LinkError(f"MAVLink URL {url!r}: expected {scheme}:HOST:PORT")
-        port = int(m["port"])
-        min_port = 0 if scheme in ("udpin", "udp", "tcpin") else 1
-        if not min_port <= port <= 65535:
-            raise LinkError(f"MAVLink URL {url!r}: port {port} out of range {min_port}..65535")
-        host = m["host"] or ("0.0.0.0" if scheme in ("udpin", "udp", "tcpin") else "")
-        if not host:
-            raise LinkError(f"MAVLink URL {url!r}: missing host")
-        return LinkAddress(url, scheme, f"{host}:{port}")  # type: ignore[arg-type]
-    if url.startswith("/") or re.match(r"^COM\d+", url, re.IGNORECASE):
-        device, _, baud_text = url.partition(",")
-        if baud_text:
-            if not baud_text.isdigit() or int(baud_text) <= 0:
-                raise LinkError(f"MAVLink URL {url!r}: baud {baud_text!r} is not a positive integer")
-            if baud is not None and baud != int(baud_text):
-                raise LinkError(f"MAVLink URL {url!r}: baud in URL ({baud_text}) disagrees with baud={baud}")
-            baud = int(baud_text)
-        if baud is not None and baud <= 0:
-            raise LinkError(f"MAVLink URL {url!r}: baud {baud} is not positive")
-        return LinkAddress(url, "serial", device, baud or 57600)
-    raise LinkError(
-        f"MAVLink URL {url!r}: unknown form; use udpin:H:P, udpout:H:P, udp:H:P, tcp:H:P, tcpin:H:P "
-        "or a serial device such as /dev/ttyUSB0,57600"
-    )
 
 
 class Link:
@@ -252,6 +207,9 @@ class Link:
                 return
 
     def _wait_readable(self, timeout_s: float | None) -> bool:
+        wait = getattr(self._conn, "wait_readable", None)
+        if wait is not None:  # an in-process pipe: runs its server, then waits briefly
+            return bool(wait(timeout_s))
         fd = getattr(self._conn, "fd", None)
         if fd is None:
             if timeout_s:
@@ -302,6 +260,8 @@ class Link:
             self.eof = True
         elif conn.__class__.__name__ == "mavtcp":
             self._on_eof()
+        elif getattr(conn, "eof", False):  # an in-process pipe whose server end closed
+            self.eof = True
 
     def _on_eof(self) -> None:
         self.eof = True
@@ -455,26 +415,8 @@ def connect(
         if not isinstance(value, int) or not 1 <= value <= 255:
             raise LinkError(f"{url!r}: {name} must be 1..255, got {value!r}")
     address = parse_url(url, baud=baud)
-    mu = mavutil()
     try:
-        if address.kind == "serial":
-            if not os.path.exists(address.device) and address.device.startswith("/"):
-                raise LinkError(f"MAVLink URL {url!r}: serial device {address.device} does not exist")
-            conn = mu.mavserial(
-                address.device, baud=address.baud, autoreconnect=autoreconnect,
-                source_system=source_system, source_component=source_component,
-            )
-        elif address.kind in ("udpin", "udp"):
-            conn = mu.mavudp(address.device, input=True, source_system=source_system,
-                             source_component=source_component)
-        elif address.kind == "udpout":
-            conn = mu.mavudp(address.device, input=False, source_system=source_system,
-                             source_component=source_component)
-        elif address.kind == "tcp":
-            conn = mu.mavtcp(address.device, autoreconnect=autoreconnect, source_system=source_system,
-                             source_component=source_component, retries=tcp_retries, reconnect_delay=0.2)
-        else:
-            conn = mu.mavtcpin(address.device, source_system=source_system, source_component=source_component)
+        conn = _open_transport(address, source_system, source_component, tcp_retries, autoreconnect)
     except LinkError:
         raise
     except Exception as exc:  # OSError, serial.SerialException, ValueError, socket.gaierror ...
@@ -488,6 +430,29 @@ def connect(
             link.close()
             raise
     return link
+
+
+def _open_transport(address: LinkAddress, source_system: int, source_component: int, tcp_retries: int,
+                    autoreconnect: bool) -> Any:
+    """The byte transport under a Link: an in-process pipe, or mavutil's socket/serial classes."""
+    if address.kind == "inproc":
+        from tvpomdp_hil.transport import pipe
+
+        return pipe.connect(address.device)
+    mu = mavutil()
+    common = {"source_system": source_system, "source_component": source_component}
+    if address.kind == "serial":
+        if not os.path.exists(address.device) and address.device.startswith("/"):
+            raise LinkError(f"MAVLink URL {address.url!r}: serial device {address.device} does not exist")
+        return mu.mavserial(address.device, baud=address.baud, autoreconnect=autoreconnect, **common)
+    if address.kind in ("udpin", "udp"):
+        return mu.mavudp(address.device, input=True, **common)
+    if address.kind == "udpout":
+        return mu.mavudp(address.device, input=False, **common)
+    if address.kind == "tcp":
+        return mu.mavtcp(address.device, autoreconnect=autoreconnect, retries=tcp_retries, reconnect_delay=0.2,
+                         **common)
+    return mu.mavtcpin(address.device, **common)
 
 
 def offline_link(*, source_system: int = 255, source_component: int = 190,
