@@ -27,21 +27,19 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from .controller import RunResult
 from .errors import CommandRefused, TvpomdpError, WaitTimeout
 from .geodesy import GeoOrigin
-from .interrupts import critical
 from .mav import codec
 from .mav.dialect import mavlink
-from .mav.fixclock import FixClock, FixVerdict
 from .mav.link import connect
 from .mav.vehicle import EventKind, Vehicle
 from .mcaplog import topics
 from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
 from .mcaplog.writer import LogWriter
-from .metrics import AUTO_STEP, FIX_REPEATED, TRACK, RunMetrics, mission_to_metadata
+from .metrics import AUTO_STEP, TRACK, RunMetrics, mission_to_metadata
 from .missions import Mission
 from .profiles import VehicleProfile
+from .runloop import RunLoop, RunResult
 from .session import RunOptions, default_log_path
 
 AUTO_PLANNER = "autopilot-auto"
@@ -95,7 +93,7 @@ def mission_item_messages(mission: Mission, origin: GeoOrigin, target_system: in
     ]
 
 
-class AutoMissionRunner:
+class AutoMissionRunner(RunLoop):
     """Upload, AUTO, arm, watch, HOLD; every record to ``log`` (see the module docstring)."""
 
     def __init__(
@@ -114,53 +112,22 @@ class AutoMissionRunner:
         on_ready: Callable[[dict[str, Any]], None] | None = None,
         log_path: str | None = None,
     ) -> None:
-        self.vehicle = vehicle
+        super().__init__(
+            vehicle, log, RunMetrics(mission, profile.reward), duration_s=duration_s, lockstep=lockstep,
+            truth=truth, wait_timeout_s=wait_timeout_s, on_ready=on_ready, log_path=log_path,
+        )
+        self.vehicle: MissionVehicle = vehicle
         self.profile = profile
         self.mission = mission
-        self.log = log
-        self.duration_s = duration_s
-        self.lockstep = lockstep
-        self.truth = truth
-        self.wait_timeout_s = wait_timeout_s
         self.upload_timeout_s = upload_timeout_s or 10.0 + 0.2 * len(mission.waypoints)
         self.on_tick = on_tick
-        self.on_ready = on_ready
-        self.log_path = log_path
-        self.origin: GeoOrigin | None = None
-        self.metrics = RunMetrics(mission, profile.reward)
-        self.t0_boot_s: float | None = None
         self.next_step_t: float = 0.0
         self.items_total = len(mission.waypoints)  # mission items after home: seq 1..N
         self.reached: list[int] = []
         self.current_seq: int | None = None
-        self.end_reason = ""
-        self._vehicle_ns = 0
-        self.fix_clock = FixClock()  # repeats and time_usec = 0 as the controller judges them
         self._uploading = False
-        vehicle.link.add_tap(lambda frame: self.log.write_mavlink(frame.direction, frame.data, self._now_ns()))
 
     # ------------------------------------------------------------------ time and records
-    def _now_ns(self) -> int:
-        v = self.vehicle
-        if v.sim_time_ns is not None:
-            self._vehicle_ns = max(self._vehicle_ns, int(v.sim_time_ns))
-        if v.boot_time_ms is not None:
-            self._vehicle_ns = max(self._vehicle_ns, int(v.boot_time_ms) * 1_000_000)
-        return self._vehicle_ns
-
-    def mission_time(self, boot_s: float) -> float:
-        return boot_s - (self.t0_boot_s or 0.0)
-
-    def emit(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Log a record and score it (one critical section, as the controller does)."""
-        with critical:
-            self.log.write(topic, data, t_ns)
-            self.metrics.on_record(topic, data, t_ns)
-
-    def event(self, kind: str, message: str, level: int = 2, **data: Any) -> None:
-        t_ns = self._now_ns()
-        self.log.write(topics.EVENT, log_entry(t_ns, message, level=level, kind=kind, data=data or None), t_ns)
-
     def _advance(self, seconds: float | None = None) -> None:
         """One lockstep frame, or up to ``seconds`` (default 20 ms) of waiting on a real link; handles input."""
         v = self.vehicle
@@ -301,32 +268,18 @@ class AutoMissionRunner:
                 self.emit(TRACK, {"t_s": self.mission_time(t_ns / 1e9), "east_m": e, "north_m": n}, t_ns)
         elif isinstance(item, codec.StatusText):
             t_ns = self._now_ns()
-            self.log.write(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
-                                                        name="autopilot"), t_ns)
+            self.publish(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
+                                                      name="autopilot"), t_ns)
 
     def _on_fix(self, fix: codec.Fix) -> None:
         if self.t0_boot_s is None or self.origin is None:
             return
-        timed = self.fix_clock.judge(fix)  # the controller's rules: a repeat is not a bad fix, time_usec 0 is timed
-        t = self.mission_time(timed.t_s if math.isfinite(timed.t_s) else self._now_ns() / 1e9)
-        if timed.verdict is FixVerdict.REPEAT:
-            self.emit(FIX_REPEATED, {"t_s": t, "time_usec": fix.time_usec}, self._now_ns())
+        judged = self._judge_fix(fix)  # the controller's rules: a repeat is not a bad fix, time_usec 0 is timed
+        if judged is None:
             return
-        reason = timed.reason
-        if fix.fix_type < 3:
-            reason = f"no 3D fix (fix_type {fix.fix_type})"
-        elif not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)) or abs(fix.lat_deg) > 90 or abs(fix.lon_deg) > 180:
-            reason = f"invalid coordinates ({fix.lat_deg}, {fix.lon_deg})"
-        if reason:
-            now_ns = self._now_ns()
-            self.emit(topics.FIX_REJECTED, {"t_s": t, "reason": reason, "fix_type": fix.fix_type,
-                                            "time_usec": fix.time_usec}, now_ns)
-            return
-        self.fix_clock.accept(fix, timed)
-        t_ns = int(timed.t_ns)  # type: ignore[arg-type]  # a NEW fix always has a time
-        self._vehicle_ns = max(self._vehicle_ns, t_ns)
-        sigma = fix.h_acc_m if fix.h_acc_m else self.profile.gps.sigma_m
-        self.emit(topics.FIX, location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=sigma), t_ns)
+        t, timed = judged
+        t_ns = self._accept_fix(fix, timed)
+        self._emit_fix(fix, t_ns, self.profile.gps.sigma_m)
         if t >= self.next_step_t - 1e-9 and t >= 0.0:
             self.emit(AUTO_STEP, {"t_s": t, "mission_seq": self.current_seq}, t_ns)
             step = self.profile.decision_step_s
@@ -350,20 +303,9 @@ class AutoMissionRunner:
                 self.event("mission_current", f"current mission item {seq}", seq=seq)
 
     # ------------------------------------------------------------------ the loop
-    def run(self) -> RunResult:
-        """prepare → upload → AUTO + arm → watch → HOLD; the log is closed on any way out."""
-        try:
-            safety = self.prepare()
-            if self.on_ready is not None:
-                self.on_ready(safety)
-            self.upload()
-            self.start()
-            self.end_reason = self._loop()
-        except KeyboardInterrupt:
-            self.end_reason = "interrupted (Ctrl-C)"
-        finally:
-            self._finish()
-        return RunResult(self.summary(), self.end_reason, self.log_path)
+    def _begin(self) -> None:
+        self.upload()
+        self.start()
 
     def _loop(self) -> str:
         v = self.vehicle
@@ -381,24 +323,6 @@ class AutoMissionRunner:
                 return "vehicle disarmed"
             if t >= self.duration_s:
                 return f"time limit ({self.duration_s:g} s) reached"
-
-    def _finish(self) -> None:
-        v = self.vehicle
-        try:
-            # HOLD is tried whenever the vehicle was last seen armed and still ours, even with the link
-            # down (a flickering radio often carries the command; else hold_failed says so); never after
-            # a pilot took over: the mode is then theirs
-            if v.state is not None and v.armed and not v.pilot_took_over:
-                try:
-                    v.hold(timeout_s=5.0)
-                    self.event("hold", "vehicle left in HOLD")
-                except (TvpomdpError, OSError) as exc:
-                    self.event("hold_failed", f"could not switch to HOLD: {exc}", level=3)
-        finally:
-            try:
-                self.log.add_metadata("summary", {**self.summary(), "end_reason": self.end_reason})
-            finally:
-                self.log.close()
 
     def summary(self) -> dict[str, Any]:
         return {**self.metrics.summary(), "mission_items_reached": len(self.reached),

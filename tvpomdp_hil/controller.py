@@ -30,10 +30,8 @@ events); Ctrl-C ends the mission the same way as a normal stop.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from .brain import (  # noqa: F401  (re-exported: the brain's names were defined here before)
@@ -46,18 +44,17 @@ from .brain import (  # noqa: F401  (re-exported: the brain's names were defined
     build_estimator,
     enu_course_to_compass,
 )
-from .errors import CommandRefused, ConfigError, TvpomdpError, WaitTimeout
+from .errors import CommandRefused, ConfigError, WaitTimeout
 from .geodesy import GeoOrigin
-from .interrupts import critical
 from .mav import codec
 from .mav.dialect import mavlink
-from .mav.fixclock import FixClock, FixVerdict
 from .mav.vehicle import EventKind, Setpoint, Vehicle
 from .mcaplog import topics
 from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
 from .mcaplog.writer import LogWriter
-from .metrics import FIX_REPEATED, TRACK, RunMetrics, mission_to_metadata
+from .metrics import TRACK, RunMetrics, mission_to_metadata
 from .missions import Mission
+from .runloop import RunLoop, RunResult  # noqa: F401  (RunResult re-exported)
 
 GPS_LOSS_S = 3.0
 """With no usable fix for this long (s of vehicle time) while commanding, the controller commands
@@ -76,14 +73,7 @@ TRUE_DEV_NAME = "TRUE_DEV"
 # ====================================================================================== I/O loop
 
 
-@dataclass
-class RunResult:
-    summary: dict[str, Any]
-    end_reason: str
-    log_path: str | None
-
-
-class MissionController:
+class MissionController(RunLoop):
     """Runs one mission against a vehicle; every record goes to ``log``.
 
     ``wall_ns`` is the clock decision latency is measured with (fix arrival → setpoint send).
@@ -108,76 +98,19 @@ class MissionController:
         log_path: str | None = None,
         sinks: Sequence[Callable[[str, dict[str, Any], int], None]] = (),
     ) -> None:
-        self.vehicle = vehicle
+        super().__init__(
+            vehicle, log, RunMetrics(brain.mission, brain.profile.reward), duration_s=duration_s,
+            lockstep=lockstep, truth=truth, wait_timeout_s=wait_timeout_s, on_ready=on_ready, log_path=log_path,
+            sinks=sinks,
+        )
         self.brain = brain
-        self.log = log
-        self.duration_s = duration_s
-        self.lockstep = lockstep
         self.wall_ns = wall_ns
         self.on_tick = on_tick
-        self.on_ready = on_ready
         self.mission_loader = mission_loader
-        self.truth = truth
-        self.wait_timeout_s = wait_timeout_s
         self.arm_timeout_s = arm_timeout_s
-        self.log_path = log_path
-        self.sinks = tuple(sinks)
-        self.sink_errors = 0
-        self.origin: GeoOrigin | None = None
-        self.t0_boot_s: float | None = None
-        self.fix_clock = FixClock()
         self._last_good_fix_ns: int | None = None
         self._gps_lost = False
         self._mission_setpoint: Setpoint | None = None
-        self._vehicle_ns = 0
-        self.end_reason = ""
-        self.metrics = RunMetrics(brain.mission, brain.profile.reward)
-        vehicle.link.add_tap(self._raw_tap)
-
-    # ------------------------------------------------------------------ logging helpers
-
-    def _now_ns(self) -> int:
-        v = self.vehicle
-        if v.sim_time_ns is not None:
-            self._vehicle_ns = max(self._vehicle_ns, int(v.sim_time_ns))
-        if v.boot_time_ms is not None:
-            self._vehicle_ns = max(self._vehicle_ns, int(v.boot_time_ms) * 1_000_000)
-        return self._vehicle_ns
-
-    def emit(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Log one record and score it: the replayer feeds the same records to the same metrics.
-
-        One critical section, so a Ctrl-C cannot log a record without scoring it (or the reverse).
-        """
-        with critical:
-            self.log.write(topic, data, t_ns)
-            self.metrics.on_record(topic, data, t_ns)
-        self._to_sinks(topic, data, t_ns)
-
-    def publish(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Log one record the metrics do not score, and hand it to the sinks."""
-        self.log.write(topic, data, t_ns)
-        self._to_sinks(topic, data, t_ns)
-
-    def _to_sinks(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Hand a logged record to the extra sinks (the live view); a failing sink never stops the loop."""
-        for sink in self.sinks:
-            try:
-                sink(topic, data, t_ns)
-            except Exception:  # noqa: BLE001 - a viewer's fault must not cost the mission
-                self.sink_errors += 1
-
-    def _raw_tap(self, frame: Any) -> None:
-        self.log.write_mavlink(frame.direction, frame.data, self._now_ns())
-
-    def event(self, kind: str, message: str, level: int = 2, **data: Any) -> None:
-        t_ns = self._now_ns()
-        record = log_entry(t_ns, message, level=level, kind=kind, data=data or None)
-        self.log.write(topics.EVENT, record, t_ns)
-        self._to_sinks(topics.EVENT, record, t_ns)
-
-    def mission_time(self, boot_s: float) -> float:
-        return boot_s - (self.t0_boot_s or 0.0)
 
     # ------------------------------------------------------------------ setup
 
@@ -283,19 +216,8 @@ class MissionController:
 
     # ------------------------------------------------------------------ the loop
 
-    def run(self) -> RunResult:
-        """prepare → start → loop until the goal, the time limit, a takeover, a disarm or Ctrl-C → stop."""
-        try:
-            safety = self.prepare()
-            if self.on_ready is not None:
-                self.on_ready(safety)
-            self.start()
-            self.end_reason = self._loop()
-        except KeyboardInterrupt:
-            self.end_reason = "interrupted (Ctrl-C)"
-        finally:
-            self._finish()
-        return RunResult(self.summary(), self.end_reason, self.log_path)
+    def _begin(self) -> None:
+        self.start()
 
     def _loop(self) -> str:
         v = self.vehicle
@@ -360,29 +282,16 @@ class MissionController:
     def _on_fix(self, fix: codec.Fix, arrival_ns: int) -> None:
         if self.t0_boot_s is None or self.origin is None:
             return  # before the mission: the vehicle facade tracks fixes itself
-        timed = self.fix_clock.judge(fix)
-        boot_s = timed.t_s
-        t = self.mission_time(boot_s) if math.isfinite(boot_s) else self.mission_time(self._now_ns() / 1e9)
-        if timed.verdict is FixVerdict.REPEAT:
-            t_ns = self._now_ns()
-            self.emit(FIX_REPEATED, {"t_s": t, "time_usec": fix.time_usec}, t_ns)
+        judged = self._judge_fix(fix)
+        if judged is None:
             return
-        reason = timed.reason
-        if fix.fix_type < 3:
-            reason = f"no 3D fix (fix_type {fix.fix_type})"
-        elif not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)) or abs(fix.lat_deg) > 90 or abs(fix.lon_deg) > 180:
-            reason = f"invalid coordinates ({fix.lat_deg}, {fix.lon_deg})"
-        if reason:
-            self._log_rejected(fix, t, reason)
-            return
+        t, timed = judged
         e, n, _ = self.origin.to_enu(fix.lat_deg, fix.lon_deg)
         out = self.brain.on_fix(t, e, n)
         if not out.accepted:
             self._log_rejected(fix, t, out.reason)
             return
-        self.fix_clock.accept(fix, timed)
-        t_ns = int(timed.t_ns)  # type: ignore[arg-type]  # a NEW fix always has a time
-        self._vehicle_ns = max(self._vehicle_ns, t_ns)
+        t_ns = self._accept_fix(fix, timed)
         self._last_good_fix_ns = t_ns
         if self._gps_lost:
             self._gps_lost = False
@@ -390,8 +299,7 @@ class MissionController:
                        "mission setpoints resume", source=str(timed.source))
             if self._mission_setpoint is not None:
                 self.vehicle.send_setpoint(self._mission_setpoint)
-        sigma = fix.h_acc_m if fix.h_acc_m else self.brain.profile.gps.sigma_m
-        self.emit(topics.FIX, location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=sigma), t_ns)
+        self._emit_fix(fix, t_ns, self.brain.profile.gps.sigma_m)
         if self.brain.position is not None:
             self.emit(TRACK, {"t_s": t, "east_m": self.brain.position[0], "north_m": self.brain.position[1]}, t_ns)
         if out.decision_due and t >= 0.0:
@@ -411,14 +319,6 @@ class MissionController:
         self.vehicle.send_setpoint(Setpoint(heading, 0.0))
         self.event("gps_lost", f"no usable fix for {(now_ns - since_ns) / 1e9:.1f} s: commanding speed 0 "
                    "until fixes return", level=3, silence_s=(now_ns - since_ns) / 1e9)
-
-    def _log_rejected(self, fix: codec.Fix, t: float, reason: str) -> None:
-        t_ns = self._now_ns()
-        self.emit(topics.FIX_REJECTED, {
-            "t_s": t, "reason": reason, "fix_type": fix.fix_type, "time_usec": fix.time_usec,
-            "latitude": fix.lat_deg if math.isfinite(fix.lat_deg) else None,
-            "longitude": fix.lon_deg if math.isfinite(fix.lon_deg) else None,
-        }, t_ns)
 
     def _decide(self, t: float, t_ns: int, arrival_ns: int) -> None:
         rec = self.brain.decide(t)
@@ -440,24 +340,5 @@ class MissionController:
 
     # ------------------------------------------------------------------ stop
 
-    def _finish(self) -> None:
-        v = self.vehicle
-        try:
-            v.stop_commanding("mission ended")
-            # HOLD is tried whenever the vehicle was last seen armed and still ours, even with the link
-            # down (a flickering radio often carries the command; else hold_failed says so); never after
-            # a pilot took over: the mode is then theirs
-            if v.state is not None and v.armed and not v.pilot_took_over:
-                try:
-                    v.hold(timeout_s=5.0)
-                    self.event("hold", "vehicle left in HOLD")
-                except (TvpomdpError, OSError) as exc:
-                    self.event("hold_failed", f"could not switch to HOLD: {exc}", level=3)
-        finally:
-            try:
-                self.log.add_metadata("summary", {**self.summary(), "end_reason": self.end_reason})
-            finally:
-                self.log.close()
-
-    def summary(self) -> dict[str, Any]:
-        return self.metrics.summary()
+    def _stop_commanding(self) -> None:
+        self.vehicle.stop_commanding("mission ended")
