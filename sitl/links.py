@@ -1,4 +1,5 @@
-"""Network endpoints in mavutil's notation, non-blocking, many clients, never fatal.
+"""The SITL's endpoints in mavutil's notation, non-blocking, many clients, never fatal: channels and
+stream tables on top of the shared byte transports (:mod:`tvpomdp_hil.transport`).
 
 - ``tcpin:HOST:PORT`` listens; every accepted client is its own channel (own sequence numbers and
   stream rates, like a separate ArduPilot serial port). A client that goes away is dropped quietly.
@@ -15,17 +16,17 @@ parse are counted per channel (:attr:`Channel.bad_bytes`), never raised.
 from __future__ import annotations
 
 import selectors
-import socket
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from tvpomdp_hil.errors import LinkError
 from tvpomdp_hil.transport import pipe
+from tvpomdp_hil.transport.sockets import Stream, TcpServer
+from tvpomdp_hil.transport.sockets import open_endpoint as open_socket
 
 from .mavlink import mavlink, new_codec
 from .streams import StreamTable
 
-MAX_TX_BUFFER = 4 << 20  # a TCP client this far behind loses frames instead of blocking the SITL
 MAX_UDP_PEERS = 8
 MAX_DATAGRAM = 1400  # frames are batched per tick; a datagram carries whole frames up to this size
 
@@ -71,8 +72,7 @@ class Channel:
     streams: StreamTable
     codec: mavlink.MAVLink = field(default_factory=new_codec)
     parser: mavlink.MAVLink = field(default_factory=new_codec)
-    sock: socket.socket | None = None
-    txbuf: bytearray = field(default_factory=bytearray)  # TCP bytes the kernel did not take yet
+    conn: Stream | None = None  # the TCP client's stream (None: UDP or a pipe)
     pending: list[bytes] = field(default_factory=list)  # frames queued this tick, flushed together
     alive: bool = True
     rx_msgs: int = 0
@@ -128,8 +128,8 @@ class Endpoint:
         self.on_channel = on_channel
         self.channels: list[Channel] = []
 
-    def new_channel(self, name: str, sock: socket.socket | None = None) -> Channel:
-        ch = Channel(name, self, StreamTable.rover_defaults(self.gps_interval_us), sock=sock)
+    def new_channel(self, name: str, conn: Stream | None = None) -> Channel:
+        ch = Channel(name, self, StreamTable.rover_defaults(self.gps_interval_us), conn=conn)
         self.channels.append(ch)
         if self.on_channel is not None:
             self.on_channel(ch)
@@ -150,189 +150,131 @@ class Endpoint:
     def flush(self, ch: Channel) -> None:
         raise NotImplementedError
 
-    def on_writable(self, key: selectors.SelectorKey) -> None:
-        pass
+    def service(self) -> None:
+        """Housekeeping each poll (push buffered bytes)."""
 
     def close(self) -> None:
         pass
 
 
-class TcpInEndpoint(Endpoint):
+class SocketEndpoint(Endpoint):
+    """``tcpin``, ``udpin`` or ``udpout`` on the shared byte endpoints (:mod:`tvpomdp_hil.transport.sockets`).
+
+    TCP: every accepted client is a channel of its own (no limit on clients). UDP: one channel
+    answering up to :data:`MAX_UDP_PEERS` peers, each tick's frames batched into datagrams of whole
+    frames up to :data:`MAX_DATAGRAM` bytes.
+    """
+
     def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
                  on_channel: Callable[[Channel], None] | None = None) -> None:
         super().__init__(spec, sel, gps_interval_us, on_channel)
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
-            s.bind((spec.host, spec.port))
-        except OSError as e:
-            s.close()
-            raise LinkError(f"cannot listen on {spec}: {e}") from None
-        s.listen(8)
-        s.setblocking(False)
-        self.listener = s
-        self.bound = s.getsockname()[:2]
-        sel.register(s, selectors.EVENT_READ, (self, None))
+            self.port = open_socket(str(spec), max_peers=MAX_UDP_PEERS, max_clients=None)
+        except LinkError as e:
+            raise LinkError(f"cannot {'listen on' if spec.kind == 'tcpin' else 'open'} {spec}: {e}") from None
+        self.bound = self.port.address
+        self._by_stream: dict[int, Channel] = {}  # id(Stream) -> its channel (TCP)
+        self._registered: set[int] = set()
         self._n = 0
+        self.udp_channel = None if spec.kind == "tcpin" else self.new_channel(str(spec))
+        self._sync()
+
+    def _sync(self) -> None:
+        """Register the endpoint's descriptors with the server's selector (TCP: they change on accept)."""
+        fds = set(self.port.fds())
+        for fd in self._registered - fds:
+            try:
+                self.sel.unregister(fd)
+            except (KeyError, ValueError, OSError):
+                pass
+        for fd in fds - self._registered:
+            self.sel.register(fd, selectors.EVENT_READ, (self, None))
+        self._registered = fds
 
     def on_readable(self, key: selectors.SelectorKey) -> Iterator[tuple[Channel, bytes]]:
-        ch: Channel | None = key.data[1]
-        if ch is None:
-            try:
-                conn, addr = self.listener.accept()
-            except OSError:
-                return
-            conn.setblocking(False)
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._n += 1
-            ch = self.new_channel(f"{self.spec.kind}:{self.bound[1]}#{self._n}", conn)
-            ch.last_peer = addr[:2]
-            self.sel.register(conn, selectors.EVENT_READ, (self, ch))
-            return
-        try:
-            data = ch.sock.recv(65536) if ch.sock else b""
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            data = b""
-        if not data:
-            self.drop(ch)
-            return
-        yield ch, data
+        chunks = self.port.read(key.fd)
+        if isinstance(self.port, TcpServer):
+            for stream in self.port.accepted:
+                self._n += 1
+                ch = self.new_channel(f"{self.spec.kind}:{self.bound[1]}#{self._n}", stream)
+                ch.last_peer = stream.peer
+                self._by_stream[id(stream)] = ch
+            self.port.accepted.clear()
+            self._drop_lost()
+        self._sync()
+        for chunk in chunks:
+            ch = self.udp_channel if self.udp_channel is not None else self._by_stream.get(id(chunk.source))
+            if ch is None or not ch.alive:
+                continue
+            if self.udp_channel is not None and isinstance(chunk.source, tuple):
+                ch.last_peer = chunk.source
+            yield ch, chunk.data
+
+    def _drop_lost(self) -> None:
+        """Channels whose TCP client went away are dropped quietly."""
+        for ch in list(self.channels):
+            if ch.conn is not None and not ch.conn.alive:
+                self.drop(ch)
 
     def drop(self, ch: Channel) -> None:
-        if not ch.alive:
-            return
         ch.alive = False
-        if ch.sock is not None:
-            try:
-                self.sel.unregister(ch.sock)
-            except (KeyError, ValueError):
-                pass
-            ch.sock.close()
+        self._by_stream.pop(id(ch.conn), None)
+        if ch.conn is not None and ch.conn.alive:
+            ch.conn.close()
         if ch in self.channels:
             self.channels.remove(ch)
 
     def flush(self, ch: Channel) -> None:
         if not ch.pending:
             return
-        data = b"".join(ch.pending)
-        ch.pending.clear()
-        if not ch.alive or ch.sock is None:
+        frames, ch.pending = ch.pending, []
+        if not ch.alive:
             return
-        if ch.txbuf:
-            if len(ch.txbuf) + len(data) > MAX_TX_BUFFER:
-                ch.tx_dropped += 1
-                return
-            ch.txbuf += data
+        if ch.conn is not None:  # TCP: one write; what the kernel does not take waits in the stream
+            if not ch.conn.send(b"".join(frames)):
+                if ch.conn.alive:
+                    ch.tx_dropped += 1
+                else:
+                    self.drop(ch)
+                    self._sync()
             return
-        try:
-            n = ch.sock.send(data)
-        except (BlockingIOError, InterruptedError):
-            n = 0
-        except OSError:
-            self.drop(ch)
-            return
-        if n < len(data):
-            ch.txbuf += data[n:]
-            self.sel.modify(ch.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, (self, ch))
+        for datagram in _datagrams(frames):
+            self.port.write(datagram)
+        ch.tx_dropped = getattr(self.port, "tx_dropped", 0)
 
-    def on_writable(self, key: selectors.SelectorKey) -> None:
-        ch: Channel | None = key.data[1]
-        if ch is None or not ch.alive or ch.sock is None:
-            return
-        try:
-            n = ch.sock.send(ch.txbuf)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            self.drop(ch)
-            return
-        del ch.txbuf[:n]
-        if not ch.txbuf:
-            self.sel.modify(ch.sock, selectors.EVENT_READ, (self, ch))
+    def service(self) -> None:
+        """Push TCP bytes the kernel did not take at the last flush."""
+        self.port.service(0.0)
+        if isinstance(self.port, TcpServer):
+            self._drop_lost()
+            self._sync()
 
     def close(self) -> None:
         for ch in list(self.channels):
             self.drop(ch)
-        try:
-            self.sel.unregister(self.listener)
-        except (KeyError, ValueError):
-            pass
-        self.listener.close()
-
-
-class UdpEndpoint(Endpoint):
-    """``udpin`` (bind, answer peers) or ``udpout`` (send to a fixed peer)."""
-
-    def __init__(self, spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: int,
-                 on_channel: Callable[[Channel], None] | None = None) -> None:
-        super().__init__(spec, sel, gps_interval_us, on_channel)
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setblocking(False)
-        self.peers: list[tuple[str, int]] = []
-        try:
-            if spec.kind == "udpin":  # no SO_REUSEADDR: on Linux two UDP sockets could share the port
-                s.bind((spec.host, spec.port))
-                self.bound = s.getsockname()[:2]
-            else:
-                s.bind(("127.0.0.1" if spec.host in ("127.0.0.1", "localhost") else "0.0.0.0", 0))
-                self.peers.append((spec.host, spec.port))
-                self.bound = (spec.host, spec.port)
-        except OSError as e:
-            s.close()
-            raise LinkError(f"cannot open {spec}: {e}") from None
-        self.sock = s
-        self.channel = self.new_channel(str(spec))
-        sel.register(s, selectors.EVENT_READ, (self, self.channel))
-
-    def on_readable(self, key: selectors.SelectorKey) -> Iterator[tuple[Channel, bytes]]:
-        for _ in range(64):
+        for fd in self._registered:
             try:
-                data, addr = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # e.g. ICMP port unreachable on udpout: the peer is not up yet
-                return
-            if self.spec.kind == "udpin":
-                peer = addr[:2]
-                if peer in self.peers:
-                    self.peers.remove(peer)
-                self.peers.append(peer)
-                del self.peers[:-MAX_UDP_PEERS]
-            self.channel.last_peer = addr[:2]
-            yield self.channel, data
+                self.sel.unregister(fd)
+            except (KeyError, ValueError, OSError):
+                pass
+        self._registered = set()
+        self.port.close()
 
-    def flush(self, ch: Channel) -> None:
-        if not ch.pending:
-            return
-        datagrams: list[bytes] = []
-        cur: list[bytes] = []
-        size = 0
-        for frame in ch.pending:
-            if cur and size + len(frame) > MAX_DATAGRAM:
-                datagrams.append(b"".join(cur))
-                cur, size = [], 0
-            cur.append(frame)
-            size += len(frame)
-        if cur:
-            datagrams.append(b"".join(cur))
-        ch.pending.clear()
-        for peer in self.peers:
-            for d in datagrams:
-                try:
-                    self.sock.sendto(d, peer)
-                except (BlockingIOError, InterruptedError):
-                    ch.tx_dropped += 1
-                except OSError:
-                    break
 
-    def close(self) -> None:
-        try:
-            self.sel.unregister(self.sock)
-        except (KeyError, ValueError):
-            pass
-        self.sock.close()
+def _datagrams(frames: list[bytes]) -> list[bytes]:
+    """Whole frames joined into datagrams of at most :data:`MAX_DATAGRAM` bytes (one frame may exceed it)."""
+    out: list[bytes] = []
+    cur: list[bytes] = []
+    size = 0
+    for frame in frames:
+        if cur and size + len(frame) > MAX_DATAGRAM:
+            out.append(b"".join(cur))
+            cur, size = [], 0
+        cur.append(frame)
+        size += len(frame)
+    if cur:
+        out.append(b"".join(cur))
+    return out
 
 
 class InprocEndpoint(Endpoint):
@@ -397,6 +339,4 @@ def open_endpoint(spec: LinkSpec, sel: selectors.BaseSelector, gps_interval_us: 
                   on_channel: Callable[[Channel], None] | None = None) -> Endpoint:
     if spec.kind == "inproc":
         return InprocEndpoint(spec, sel, gps_interval_us, on_channel)
-    if spec.kind == "tcpin":
-        return TcpInEndpoint(spec, sel, gps_interval_us, on_channel)
-    return UdpEndpoint(spec, sel, gps_interval_us, on_channel)
+    return SocketEndpoint(spec, sel, gps_interval_us, on_channel)

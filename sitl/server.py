@@ -305,10 +305,10 @@ class SitlServer(MessageHandlers):
 
     def poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for traffic and handle all of it."""
+        for ep in self.endpoints:
+            ep.service()
         for key, events in self.sel.select(timeout_s):
             ep: Endpoint = key.data[0]
-            if events & selectors.EVENT_WRITE:
-                ep.on_writable(key)
             if not events & selectors.EVENT_READ:
                 continue
             for ch, data in list(ep.on_readable(key)):

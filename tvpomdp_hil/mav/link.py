@@ -3,16 +3,20 @@
 :func:`connect` takes mavutil-style strings (``udpin:H:P``, ``udpout:H:P``, ``udp:H:P``,
 ``tcp:H:P``, ``tcpin:H:P``, ``/dev/ttyUSB0,57600`` or ``/dev/ttyUSB0`` with ``baud=``), or
 ``inproc:NAME`` for a server in this process (:mod:`tvpomdp_hil.transport.pipe`: bytes handed over in
-memory, the server run whenever the Link waits), and returns a :class:`Link`. pymavlink's ``mavutil`` is used only as a transport (sockets, serial ports, UDP client
-tracking); framing, parsing and packing are done by the Link's own MAVLink 2 ``ardupilotmega``
-parser, so that:
+memory, the server run whenever the Link waits), and returns a :class:`Link`. The bytes travel over the shared transports of :mod:`tvpomdp_hil.transport`
+(sockets, serial ports, in-process pipes, the same the SITL and the proxy use); framing, parsing and
+packing are done by the Link's own MAVLink 2 ``ardupilotmega`` parser, so that:
 
 * every frame in and out passes through :meth:`Link.add_tap` callbacks as raw bytes with a
   monotonic arrival time (pymavlink's own tlog stays empty on UDP links);
 * corrupt input (bad CRC, bad prefix, unknown ids, bad signatures) is counted in
   :attr:`Link.stats` and skipped, never raised;
-* the process-global dialect switch of ``mavutil.recv_msg`` never runs (see
-  :mod:`tvpomdp_hil.mav.dialect`).
+* pymavlink's ``mavutil`` (and its process-global dialect switch, see
+  :mod:`tvpomdp_hil.mav.dialect`) is never used.
+
+UDP servers answer the most recent sender; a ``tcpin`` link serves one client at a time (a newer one
+replaces it) and sets :attr:`Link.eof` while none is connected after one left; ``tcp`` retries the
+connect ``tcp_retries`` times 0.2 s apart and, with ``autoreconnect``, reconnects every 0.2 s.
 
 A Link never spawns threads: :meth:`Link.recv` waits with ``select`` up to the given timeout (on a
 pipe: runs the in-process server, then sleeps briefly if it had nothing to say).
@@ -30,14 +34,13 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from tvpomdp_hil.errors import LinkError
-from tvpomdp_hil.mav.dialect import mavlink, mavutil, new_parser
+from tvpomdp_hil.mav.dialect import mavlink, new_parser
 from tvpomdp_hil.signing import harden_replay_window
 from tvpomdp_hil.transport import LinkAddress, parse_url
 
 Direction = Literal["in", "out"]
 Tap = Callable[["RawFrame"], None]
 
-READ_CHUNK = 4096
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp epoch
 
 
@@ -95,12 +98,6 @@ class Link:
         self._taps: list[Tap] = []
         self._closed = False
         self._batch: list[bytes] | None = None  # frames held by batch(), written together at its end
-        if transport is not None:
-            # mavutil's TCP classes print and (maybe) reconnect on EOF/reset; we record it instead.
-            if hasattr(transport, "handle_eof"):
-                transport.handle_eof = self._on_eof
-            if hasattr(transport, "handle_disconnect"):
-                transport.handle_disconnect = self._on_eof
 
     # ---------------------------------------------------------------- identity and taps
     @property
@@ -118,11 +115,7 @@ class Link:
     @property
     def local_address(self) -> tuple[str, int] | None:
         """Bound (host, port) of a socket link, e.g. to learn the port of ``udpin:127.0.0.1:0``."""
-        sock = getattr(self._conn, "listen", None) or getattr(self._conn, "port", None)
-        try:
-            return sock.getsockname()[:2]  # type: ignore[union-attr]
-        except (AttributeError, OSError):
-            return None
+        return getattr(self._conn, "local_address", None)
 
     @property
     def closed(self) -> bool:
@@ -206,80 +199,44 @@ class Link:
             if not self._read_once(0.0):
                 return
 
-    def _wait_readable(self, timeout_s: float | None) -> bool:
-        wait = getattr(self._conn, "wait_readable", None)
+    def _wait_readable(self, timeout_s: float | None) -> list[int]:
+        """The transport's descriptors with input (``[-1]`` for a pipe with bytes waiting)."""
+        conn = self._conn
+        wait = getattr(conn, "wait_readable", None)
         if wait is not None:  # an in-process pipe: runs its server, then waits briefly
-            return bool(wait(timeout_s))
-        fd = getattr(self._conn, "fd", None)
-        if fd is None:
+            return [-1] if wait(timeout_s) else []
+        fds = conn.fds()
+        if not fds:  # e.g. a TCP client between reconnects
             if timeout_s:
-                time.sleep(min(timeout_s, 0.01))
-            return True
+                time.sleep(min(timeout_s, 0.05))
+            return []
         try:
-            readable, _, _ = select.select([fd], [], [], timeout_s)
+            readable, _, _ = select.select(fds, [], [], timeout_s)
         except (OSError, ValueError) as exc:
             self._note_read_error(exc)
             if timeout_s:
                 time.sleep(min(timeout_s, 0.01))
-            return False
-        return bool(readable)
+            return []
+        return readable
 
     def _read_once(self, timeout_s: float | None) -> bool:
-        """One select+read; True if bytes arrived."""
-        if self._conn is None or self._closed:
-            return False
-        if self.eof and self.address.kind == "tcp":  # peer gone, no reconnect: nothing to read
-            if timeout_s:
-                time.sleep(min(timeout_s, 0.05))
-            return False
-        if not self._wait_readable(timeout_s):
-            return False
-        try:
-            data = self._conn.recv(READ_CHUNK)
-        except OSError as exc:
-            self._note_read_error(exc)
-            return False
-        if not data:
-            self._on_empty_read()
-            return False
-        if isinstance(data, str):
-            data = data.encode("latin-1")
-        self._ingest(bytes(data), self._clock_ns())
-        return True
-
-    def _on_empty_read(self) -> None:
+        """One wait + read; True if bytes arrived."""
         conn = self._conn
-        # A readable stream socket that returns no bytes means the peer closed it.
-        if conn.__class__.__name__ == "mavtcpin" and getattr(conn, "port", None) is not None:
+        if conn is None or self._closed:
+            return False
+        conn.service(time.monotonic())  # buffered TCP bytes, a due reconnect
+        got = False
+        for fd in self._wait_readable(timeout_s):
             try:
-                conn.port.close()
-            except OSError:
-                pass
-            conn.port = None
-            conn.fd = conn.listen.fileno()
-            self.eof = True
-        elif conn.__class__.__name__ == "mavtcp":
-            self._on_eof()
-        elif getattr(conn, "eof", False):  # an in-process pipe whose server end closed
-            self.eof = True
-
-    def _on_eof(self) -> None:
-        self.eof = True
-        conn = self._conn
-        if getattr(conn, "autoreconnect", False):
-            try:
-                conn.reconnect()
-                conn.fd = conn.port.fileno()
-                self.eof = False
+                chunks = conn.read(fd)
             except OSError as exc:
                 self._note_read_error(exc)
-        elif getattr(conn, "port", None) is not None and conn.__class__.__name__ == "mavtcp":
-            # stop select() from reporting the dead socket as readable forever
-            try:
-                conn.port.close()
-            except OSError:
-                pass
-            conn.fd = None
+                continue
+            for chunk in chunks:
+                self._ingest(chunk.data, self._clock_ns())
+                got = True
+        self.eof = bool(conn.eof)
+        return got
 
     def _note_read_error(self, exc: BaseException) -> None:
         self.stats.read_errors += 1
@@ -346,12 +303,18 @@ class Link:
         return buf
 
     def _write(self, data: bytes) -> None:
+        conn = self._conn
+        if conn is None:
+            return
         try:
-            if self._conn is not None:
-                self._conn.write(data)
+            ok = conn.write(data)
         except OSError as exc:
+            ok, why = False, f"send {type(exc).__name__}: {exc}"
+        else:
+            why = "send: no peer to send to" if getattr(conn, "kind", "") in ("udpin", "tcpin") else "send: link down"
+        if ok is False:
             self.stats.send_errors += 1
-            self.stats.last_error = f"send {type(exc).__name__}: {exc}"
+            self.stats.last_error = why
 
     @contextmanager
     def batch(self) -> Iterator[None]:
@@ -416,7 +379,7 @@ def connect(
             raise LinkError(f"{url!r}: {name} must be 1..255, got {value!r}")
     address = parse_url(url, baud=baud)
     try:
-        conn = _open_transport(address, source_system, source_component, tcp_retries, autoreconnect)
+        conn = _open_transport(address, tcp_retries, autoreconnect)
     except LinkError:
         raise
     except Exception as exc:  # OSError, serial.SerialException, ValueError, socket.gaierror ...
@@ -432,27 +395,22 @@ def connect(
     return link
 
 
-def _open_transport(address: LinkAddress, source_system: int, source_component: int, tcp_retries: int,
-                    autoreconnect: bool) -> Any:
-    """The byte transport under a Link: an in-process pipe, or mavutil's socket/serial classes."""
+def _open_transport(address: LinkAddress, tcp_retries: int, autoreconnect: bool) -> Any:
+    """The byte endpoint under a Link (:mod:`tvpomdp_hil.transport`)."""
     if address.kind == "inproc":
         from tvpomdp_hil.transport import pipe
 
         return pipe.connect(address.device)
-    mu = mavutil()
-    common = {"source_system": source_system, "source_component": source_component}
     if address.kind == "serial":
         if not os.path.exists(address.device) and address.device.startswith("/"):
             raise LinkError(f"MAVLink URL {address.url!r}: serial device {address.device} does not exist")
-        return mu.mavserial(address.device, baud=address.baud, autoreconnect=autoreconnect, **common)
-    if address.kind in ("udpin", "udp"):
-        return mu.mavudp(address.device, input=True, **common)
-    if address.kind == "udpout":
-        return mu.mavudp(address.device, input=False, **common)
-    if address.kind == "tcp":
-        return mu.mavtcp(address.device, autoreconnect=autoreconnect, retries=tcp_retries, reconnect_delay=0.2,
-                         **common)
-    return mu.mavtcpin(address.device, **common)
+        from tvpomdp_hil.transport.serialport import SerialPort
+
+        return SerialPort(address.url, address.device, address.baud or 57600, autoreconnect=autoreconnect)
+    from tvpomdp_hil.transport.sockets import RECONNECT_S, open_endpoint
+
+    return open_endpoint(address.url, max_peers=1, max_clients=1,
+                         reconnect_s=RECONNECT_S if autoreconnect else None, connect_retries=tcp_retries)
 
 
 def offline_link(*, source_system: int = 255, source_component: int = 190,

@@ -15,15 +15,17 @@ import time
 from collections.abc import Callable
 
 from tvpomdp_hil.errors import LinkError
+from tvpomdp_hil.transport.sockets import ByteEndpoint, Chunk
 
 IDLE_SLEEP_S = 0.002
 """A client that waits and still has nothing after a pump sleeps this long per try (no busy spin)."""
 
 
-class PipeEnd:
-    """One end of an in-memory byte stream; duck-types the reads and writes a socket link needs."""
+class PipeEnd(ByteEndpoint):
+    """One end of an in-memory byte stream: a byte endpoint with nothing for select()
+    (:meth:`wait_readable` does the waiting)."""
 
-    fd = None  # nothing for select(): :meth:`wait_readable` does the waiting
+    kind = "inproc"
 
     def __init__(self, url: str) -> None:
         self.url = url
@@ -43,7 +45,22 @@ class PipeEnd:
     def pending(self) -> int:
         return len(self._rx)
 
-    def write(self, data: bytes) -> int:
+    def fds(self) -> list[int]:
+        return []
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return (self.url, 0)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+    @property
+    def bound(self) -> str:
+        return self.url
+
+    def write(self, data: bytes, to: object = None) -> int:
         """Hand ``data`` to the other end; a closed peer drops it (as a reset socket would)."""
         if self.closed:
             raise LinkError(f"{self.url}: pipe is closed")
@@ -66,6 +83,11 @@ class PipeEnd:
             del self._rx[:max_bytes]
         self.bytes_in += len(data)
         return data
+
+    def read(self, fd: int = -1) -> list[Chunk]:
+        """What :meth:`recv` returns, as the byte endpoints' chunks (none if nothing arrived)."""
+        data = self.recv()
+        return [Chunk(data, False, self)] if data else []
 
     def wait_readable(self, timeout_s: float | None) -> bool:
         """True if bytes are there, after running the peer's pump once; sleeps briefly if still none."""
