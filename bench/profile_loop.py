@@ -3,6 +3,7 @@
     .venv/bin/python bench/profile_loop.py run [--scenario usv-s2] [--out /tmp/prof] [-- extra demo args]
     .venv/bin/python bench/profile_loop.py report RAW.txt
     .venv/bin/python bench/profile_loop.py codec [--frames 20000]
+    .venv/bin/python bench/profile_loop.py speed [--scenarios usv-s2 rover-s2] [--transports process inproc]
 
 ``run`` records ``tvpomdp-hil demo --scenario S`` (lockstep, its own SITL process) with ``py-spy record
 --subprocesses --idle --format raw`` at 100 Hz (py-spy must be installed: ``.venv/bin/pip install
@@ -13,7 +14,12 @@ splits each process's main-thread samples into exclusive categories (first match
 codec...; ``% of wall`` is the share of the thread's samples (with ``--idle`` every thread is sampled
 at every tick, so the main thread's samples are its wall time), ``% of busy`` the share of its non-wait
 samples. ``codec`` times pymavlink packing and parsing of the loop's frames with and without MAVLink 2
-signing (CPU thread time per frame). Figures only.
+signing (CPU thread time per frame). ``speed`` runs ``demo`` (lockstep, seed 0, no py-spy) for each
+scenario in each transport (``--transport process``: the SITL in its own process over loopback TCP;
+``inproc``: in the controller's process over in-memory pipes) and prints simulated s per wall s
+(whole command, start-up included) and per CPU s (user + system of the demo and its SITL child).
+With ``-- --transport inproc`` after ``run`` everything is one process, and the SITL's share shows
+under ``sitl (in-process)`` categories of the controller. Figures only.
 """
 
 from __future__ import annotations
@@ -46,12 +52,23 @@ def _idle(leaf: str) -> bool:
 
 
 CONTROLLER: list[Rule] = [
+    # --transport inproc: the SITL runs inside the controller's waits (SitlServer.pump)
+    ("sitl (in-process): physics + autopilot", lambda st, leaf: "SitlServer.pump" in st and "VehicleSim.tick" in st),
+    (
+        "sitl (in-process): telemetry + MAVLink encode",
+        lambda st, leaf: "SitlServer.pump" in st and ("_streams" in st or "SitlServer.send" in st or "_pack" in st),
+    ),
+    ("sitl (in-process): MAVLink decode", lambda st, leaf: "SitlServer.pump" in st and "parse" in st),
+    ("sitl (in-process): other", lambda st, leaf: "SitlServer.pump" in st),
+    ("wait: pipe (nothing to read after the SITL ran)", lambda st, leaf: "PipeEnd.wait_readable" in st
+     and leaf.startswith("sleep")),
     (
         "wait: select on the link (the SITL's turn)",
         lambda st, leaf: leaf.startswith(("Link._wait_readable", "select ")),
     ),
     ("wait: socket send (the kernel runs the SITL)", lambda st, leaf: leaf.startswith("mavtcp.write")),
     ("wait: the SITL's boot (start-up)", lambda st, leaf: "SitlProcess.__enter__" in st),
+    ("start-up: in-process SITL", lambda st, leaf: "InprocSitl.__enter__" in st),
     ("wait: other", lambda st, leaf: _idle(leaf)),
     ("start-up: imports", lambda st, leaf: "_find_and_load" in st),
     ("decision (MissionBrain.decide)", lambda st, leaf: "MissionBrain.decide" in st),
@@ -70,7 +87,7 @@ CONTROLLER: list[Rule] = [
     ),
     (
         "teardown (summary, SITL stop)",
-        lambda st, leaf: "SitlProcess.__exit__" in st or "MissionController.run" in st,
+        lambda st, leaf: "SitlProcess.__exit__" in st or "InprocSitl.__exit__" in st or "MissionController.run" in st,
     ),
     ("other (cli)", lambda st, leaf: True),
 ]
@@ -105,9 +122,12 @@ def categorise(raw: Path) -> dict[str, collections.Counter[str]]:
         if not n.isdigit():
             continue
         frames = stack.split(";")
-        top = max(i for i, f in enumerate(frames) if f.startswith("process "))
-        proc = "sitl" if "-m sitl" in frames[top] else "controller"
-        frames = frames[top + 1 :]
+        tops = [i for i, f in enumerate(frames) if f.startswith("process ")]
+        if tops:  # recorded with --subprocesses: the frame names the process
+            proc = "sitl" if "-m sitl" in frames[tops[-1]] else "controller"
+            frames = frames[tops[-1] + 1 :]
+        else:
+            proc = "controller"
         if not frames or "Thread._bootstrap" in frames[0]:
             continue  # background threads (the SITL launcher's stdout reader)
         st, leaf = ";".join(frames), frames[-1]
@@ -177,6 +197,31 @@ def run(scenario: str, out: Path, extra: list[str]) -> None:
     report(raw)
 
 
+def speed(scenarios: list[str], transports: list[str], extra: list[str]) -> None:
+    """Closed-loop speed of ``demo`` per scenario and transport: simulated s per wall s and per CPU s."""
+    import resource
+
+    cli = str(Path(sys.executable).parent / "tvpomdp-hil")
+    print(f"{'scenario':10s} {'transport':9s} {'sim s':>8s} {'wall s':>7s} {'CPU s':>7s} {'x wall':>7s} {'x CPU':>7s}"
+          f"  load   (demo, lockstep, seed 0; wall and CPU of the whole command, start-up included)")
+    for scenario in scenarios:
+        for transport in transports:
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            proc = subprocess.run([cli, "demo", "--scenario", scenario, "--transport", transport, "--no-progress",
+                                   "--json", "--log", f"/tmp/tvpomdp-speed-{scenario}-{transport}.mcap", *extra],
+                                  capture_output=True, text=True, check=False)
+            wall = time.perf_counter() - t0
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            summary = next((json.loads(x) for x in proc.stdout.splitlines() if x.startswith("{")), None)
+            if summary is None:
+                raise SystemExit(f"demo failed:\n{proc.stdout}\n{proc.stderr}")
+            sim = float(summary["duration_s"])
+            print(f"{scenario:10s} {transport:9s} {sim:8.1f} {wall:7.1f} {cpu:7.1f} {sim / wall:7.1f} {sim / cpu:7.1f}"
+                  f"  {os.getloadavg()[0]:.1f}")
+
+
 def codec(frames: int) -> None:
     """CPU µs per frame to pack and to parse the loop's traffic, unsigned and signed (pymavlink)."""
     os.environ.setdefault("MAVLINK20", "1")
@@ -226,11 +271,17 @@ def main() -> None:
     rp.add_argument("raw", type=Path)
     c = sub.add_parser("codec")
     c.add_argument("--frames", type=int, default=20000)
+    sp = sub.add_parser("speed")
+    sp.add_argument("--scenarios", nargs="+", default=["usv-s2", "rover-s2"])
+    sp.add_argument("--transports", nargs="+", choices=("process", "inproc"), default=["process", "inproc"])
+    sp.add_argument("extra", nargs="*", help="more demo arguments (after --)")
     args = ap.parse_args()
     if args.verb == "run":
         run(args.scenario, args.out, args.extra)
     elif args.verb == "report":
         report(args.raw)
+    elif args.verb == "speed":
+        speed(args.scenarios, args.transports, args.extra)
     else:
         codec(args.frames)
 

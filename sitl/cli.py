@@ -213,6 +213,9 @@ def build_server(args: argparse.Namespace, out: TextIO | None = None) -> SitlSer
 
 
 def run(args: argparse.Namespace) -> int:
+    if any(u.strip().startswith("inproc:") for u in (args.link or [])):
+        raise ConfigError("--link inproc:NAME serves clients in the same process only; a SITL process of its own "
+                          "needs tcpin:, udpin: or udpout: (in-process: sitl.cli.InprocSitl)")
     return build_server(args).run()
 
 

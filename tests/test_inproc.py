@@ -165,3 +165,10 @@ def test_inproc_and_process_runs_log_the_same_records(tmp_path: Path) -> None:
     assert {k: v for k, v in process_summary.items() if k not in wall} == \
         {k: v for k, v in inproc_summary.items() if k not in wall}
     assert inproc_summary["fixes"] >= 590 and inproc_summary["duration_s"] == pytest.approx(60.0, abs=0.2)
+
+
+def test_a_sitl_process_refuses_inproc_links(capsys: pytest.CaptureFixture[str]) -> None:
+    from sitl.cli import main
+
+    assert main(["--link", "inproc:alone", "--lockstep"]) == 2  # nobody could ever connect to it
+    assert "same process only" in capsys.readouterr().err
