@@ -65,7 +65,7 @@ def main() -> None:
                 c0 = time.process_time()
                 per[pl][seed] = run_one(name, pl, seed).metric(key)
                 cpu.append(time.process_time() - c0)
-        print(f"{name} ({label}, {len(seeds)} seeds, {np.mean(cpu):.1f} s CPU per run)")
+        print(f"{name} ({label}, {len(seeds)} seeds, {np.mean(cpu):.1f} s CPU per run)", flush=True)
         for pl in planners:
             m, h, _ = mean_ci(per[pl].values())
             print(f"  {pl:12s} {_fmt(m, h)}")
@@ -77,7 +77,7 @@ def main() -> None:
             else:
                 ratio = f"{abs(gap) / half:.1f}" if half > 0.0 else "inf"
             hw = f"{half:.2f}" if half is not None else "n/a"
-            print(f"  gap {a} − {b}: {gap:+.2f} ± {hw} (95 %, {method}, n={n}); |gap|/half-width {ratio}")
+            print(f"  gap {a} − {b}: {gap:+.2f} ± {hw} (95 %, {method}, n={n}); |gap|/half-width {ratio}", flush=True)
 
 
 if __name__ == "__main__":
