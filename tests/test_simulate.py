@@ -42,6 +42,12 @@ def test_a_short_track_is_flown_to_the_goal_and_scored_on_truth() -> None:
     assert r.mae == 0.0  # the oracle's estimator is fed the schedule
     # 125 m at 2.5 m/s is 5 decision steps of 10 s, plus the turn-in and slowing for the goal
     assert 5 <= r.decisions <= 9 and r.duration_s < 90.0
+    # the steps: one per decision, 10 s apart, the truth moving toward the goal, T̂ the truth
+    assert len(r.steps) == r.decisions and [s.t_s for s in r.steps] == pytest.approx(
+        [10.0 * k for k in range(r.decisions)])
+    assert all(s.T_hat == s.T_true == 1.0 for s in r.steps)
+    assert r.steps[-1].east_m > r.steps[0].east_m + 50.0
+    assert [s.next_waypoint for s in r.steps] == sorted(s.next_waypoint for s in r.steps)
 
 
 def test_nominal_estimate_errs_by_the_prior_and_the_time_limit_ends_a_run() -> None:

@@ -2,7 +2,8 @@
 
 :func:`simulate` flies a mission with a :class:`~tvpomdp_hil.brain.MissionBrain` (the controller's
 own evidence, estimator, track filter, belief, planner and scorer) in the loop, and returns the task
-metrics scored on the true position (:class:`SimResult`). What it simulates:
+metrics scored on the true position and every decision step (:class:`SimResult`,
+:class:`SimStep`). What it simulates:
 
 - *Disturbance* as the SITL and :mod:`tvpomdp_hil.rollout` model it: per disturbance period
   (``period_s``, default the decision step) nominal with probability ``T(t_k)`` at the period's start,
@@ -44,7 +45,22 @@ from .progress import MissionScorer
 from .rollout import heading_response
 from .schedules import Schedule
 
-__all__ = ["SimResult", "simulate"]
+__all__ = ["SimResult", "SimStep", "simulate"]
+
+
+@dataclass(frozen=True)
+class SimStep:
+    """One decision of a simulated run: what was true, what the brain believed and did."""
+
+    t_s: float
+    T_true: float
+    T_hat: float
+    action_index: int
+    course_rad: float  # ENU
+    speed_mps: float
+    east_m: float  # true position at the decision
+    north_m: float
+    next_waypoint: int  # the brain's target index (its progress on the estimate)
 
 
 @dataclass(frozen=True)
@@ -63,6 +79,7 @@ class SimResult:
     goal_distance_m: float
     end_reason: str
     deviations_rad: tuple[float, ...]  # each disturbance period's ground-track rotation (0: nominal)
+    steps: tuple[SimStep, ...]  # every decision, in order
 
     def metric(self, name: str) -> float:
         """A figure by its summary key (e.g. ``"waypoints_reached"``, ``"cost"``) as a float."""
@@ -118,6 +135,7 @@ def simulate(
     speed = 0.0
     course_cmd, speed_cmd, t_cmd, heading_at_cmd = heading, 0.0, 0.0, heading
     errors: list[float] = []
+    steps: list[SimStep] = []
     end = f"time limit ({duration_s:g} s) reached"
     t = 0.0
     for tick in range(n_ticks + 1):
@@ -137,6 +155,8 @@ def simulate(
         if out.accepted and out.decision_due:
             rec = brain.decide(t)
             errors.append(abs(rec.T_hat - T_true))
+            steps.append(SimStep(t, T_true, rec.T_hat, rec.action_index, rec.course_rad, rec.speed_mps,
+                                 float(pos[0]), float(pos[1]), rec.next_waypoint))
             truth.step(float(pos[0]), float(pos[1]))
             course_cmd, speed_cmd, t_cmd, heading_at_cmd = rec.course_rad, rec.speed_mps, t, heading
         if brain.done:  # checked after the fix's decision, as the controller's loop does
@@ -157,4 +177,5 @@ def simulate(
         goal_distance_m=float(np.hypot(*(pos - goal))),
         end_reason=end,
         deviations_rad=tuple(thetas[k] for k in range(len(thetas))),
+        steps=tuple(steps),
     )
