@@ -356,7 +356,7 @@ class LocalModel:
 class GridTVPOMDP:
     """A mission's time-varying grid POMDP for one vehicle (see the module docstring).
 
-    Built once per mission; raises :class:`~tvpomdp_hil.errors.MissionError` (via
+    Built once per mission; raises :class:`~tvpomdp_hil.errors.ConfigError` (via
     :func:`~tvpomdp_hil.missions.check_flyable`) for a mission it cannot represent. Layouts are
     cached: a second request on the same placement and progress returns the same object.
     """
