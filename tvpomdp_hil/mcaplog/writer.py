@@ -22,6 +22,7 @@ import json
 import math
 import os
 import platform
+import struct
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -36,6 +37,9 @@ from tvpomdp_hil.mcaplog import schemas
 from tvpomdp_hil.mcaplog.topics import MAVLINK_ENCODING, MAVLINK_IN, MAVLINK_OUT
 
 PROFILE = "tvpomdp-hil"
+_MESSAGE_OPCODE = 0x05
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log and publish time
+_MESSAGE_FIXED = _MESSAGE_HEADER.size - 9  # the record length counts everything after opcode and length
 RUN_METADATA = "run"
 VERSIONS_METADATA = "versions"
 
@@ -150,6 +154,15 @@ class LogWriter:
         from tvpomdp_hil import __version__
 
         self._writer.start(profile=PROFILE, library=f"tvpomdp-hil/{__version__}")
+        # Raw frames (most of a run's ~90 k messages) skip mcap's add_message, which builds a dataclass
+        # and a BytesIO record with seeks per message: unchunked, a message is only its record appended
+        # to the file, so write_raw appends the same bytes itself and keeps the writer's statistics (the
+        # summary's counts and times) as add_message would; a schema or channel record mcap still holds
+        # in its record builder goes out first, as add_message's own flush would. JSON records, chunked
+        # logs and an mcap without these internals take add_message.
+        parts = [getattr(self._writer, f"_Writer__{n}", None) for n in ("statistics", "record_builder", "flush")]
+        self._stats = None if chunked or None in parts else parts[0]
+        self._pending_records, self._flush_records = parts[1], parts[2]
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._channel_encodings: dict[str, str] = {}
@@ -245,7 +258,29 @@ class LogWriter:
         self._require_open()
         t = _check_log_time(log_time_ns, topic)
         with critical:
-            self._add(topic, self._raw_channel(topic, encoding), t, bytes(data), publish_time_ns)
+            cid = self._raw_channel(topic, encoding)
+            if self._stats is None:
+                self._add(topic, cid, t, bytes(data), publish_time_ns)
+            else:
+                self._append_message(topic, cid, t, bytes(data), t if publish_time_ns is None else int(publish_time_ns))
+
+    def _append_message(self, topic: str, cid: int, t: int, data: bytes, publish: int) -> None:
+        """The Message record add_message would write, byte for byte (see __init__)."""
+        if self._pending_records.count:
+            self._flush_records()
+        stats = self._stats
+        if stats.message_count == 0 or t < stats.message_start_time:
+            stats.message_start_time = t
+        if t > stats.message_end_time:
+            stats.message_end_time = t
+        stats.channel_message_counts[cid] += 1
+        stats.message_count += 1
+        seq = self._sequence.get(topic, 0)
+        self._sequence[topic] = seq + 1
+        self._stream.write(_MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + len(data), cid, seq & 0xFFFFFFFF,
+                                                t, publish) + data)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self.maybe_flush()
 
     def write_mavlink(self, direction: str, frame: bytes, log_time_ns: int) -> None:
         """A raw MAVLink frame on ``/mavlink/in`` or ``/mavlink/out``."""
