@@ -23,7 +23,12 @@ How it differs from the SITL, which stays the measurement: no MAVLink, no autopi
 timeouts, no setpoint rate, no arming, no boot or link effects), no SITL physics beyond the heading
 loop and speed lag above (no thrust, drag or current model), fixes never lost, repeated or rejected
 for timing, and one period grid of disturbances from ``t = 0``. It is a screening tool: it ranks task
-geometries and planners in seconds, and a choice it suggests is then measured on the SITL.
+geometries and planners in seconds, and a choice it suggests is then measured on the SITL. Its USV is
+the rollout's (heading loop, speed lag), not the SITL's thrust, drag and engine-angle boat, and it
+scatters more: on usv-s2 ``nominal`` reached 116–139 waypoints over seeds 0–5 (two runs hit the
+900 s limit), where the SITL's planner means lie within 131.7–136.5 (issue 9); both find no
+``oracle − nominal`` gap on the shipped tasks (``bench/bench_tasks.py``, 6 seeds: USV −3.2 ± 9.0
+and −1.8 ± 14.6, rover 0; SITL, 10 seeds: USV −2.1 ± 4.2 and +2.9 ± 3.2, rover ≈ 0).
 
 Randomness: the Generator passed in is split into a disturbance stream and a GPS noise stream
 (:meth:`numpy.random.Generator.spawn`), so two planners run on the same seed meet the same
