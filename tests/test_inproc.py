@@ -51,13 +51,13 @@ def test_pipe_hands_bytes_over_and_runs_the_server_when_the_client_waits() -> No
                 server.write(data[::-1])
 
         lst.pump = client.pump = pump
-        assert client.write(b"abc") == 3
+        assert client.write(b"abc") is True
         assert client.recv() == b""  # nothing until the server ran
         assert client.wait_readable(0.0) and calls == [3]
         assert client.recv() == b"cba"
         assert not client.wait_readable(0.0) and calls == [3, 0]  # ran, had nothing to say
         server.close()
-        assert client.eof and client.write(b"x") == 0  # a closed peer drops the bytes
+        assert client.eof and client.write(b"x") is False  # a closed peer drops the bytes
     finally:
         lst.close()
     with pytest.raises(LinkError, match="test-pipe-basic"):

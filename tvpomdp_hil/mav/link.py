@@ -309,12 +309,13 @@ class Link:
         try:
             ok = conn.write(data)
         except OSError as exc:
-            ok, why = False, f"send {type(exc).__name__}: {exc}"
-        else:
-            why = "send: no peer to send to" if getattr(conn, "kind", "") in ("udpin", "tcpin") else "send: link down"
-        if ok is False:
             self.stats.send_errors += 1
-            self.stats.last_error = why
+            self.stats.last_error = f"send {type(exc).__name__}: {exc}"
+            return
+        # a server that has not heard from a peer yet has nobody to send to: not an error
+        if ok is False and getattr(conn, "kind", "") not in ("udpin", "tcpin"):
+            self.stats.send_errors += 1
+            self.stats.last_error = "send: link down"
 
     @contextmanager
     def batch(self) -> Iterator[None]:

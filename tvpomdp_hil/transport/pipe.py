@@ -60,16 +60,16 @@ class PipeEnd(ByteEndpoint):
     def bound(self) -> str:
         return self.url
 
-    def write(self, data: bytes, to: object = None) -> int:
-        """Hand ``data`` to the other end; a closed peer drops it (as a reset socket would)."""
+    def write(self, data: bytes, to: object = None) -> bool:
+        """Hand ``data`` to the other end; False if the peer is closed (the bytes are dropped, as on a reset socket)."""
         if self.closed:
             raise LinkError(f"{self.url}: pipe is closed")
         peer = self.peer
         if peer is None or peer.closed:
-            return 0
+            return False
         peer._rx += data
         self.bytes_out += len(data)
-        return len(data)
+        return True
 
     def recv(self, max_bytes: int = 1 << 30) -> bytes:
         """Everything received so far (up to ``max_bytes``); ``b""`` if nothing."""
