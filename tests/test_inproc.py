@@ -64,6 +64,26 @@ def test_pipe_hands_bytes_over_and_runs_the_server_when_the_client_waits() -> No
         pipe.connect("test-pipe-basic")  # unregistered at close
 
 
+def test_a_server_that_raises_ends_the_stream_not_the_client(capsys: pytest.CaptureFixture[str]) -> None:
+    lst = pipe.listen("test-pipe-crash")
+    try:
+        client = connect("inproc:test-pipe-crash")  # a real Link on top: it must see EOF, not the error
+        (server,) = lst.accept()
+
+        def pump() -> None:
+            raise ZeroDivisionError("physics blew up")
+
+        client._conn.pump = pump
+        client.send(client._mav.heartbeat_encode(6, 8, 0, 0, 4))
+        assert client.recv(0.0) is None and client.eof
+        assert isinstance(client._conn.pump_error, ZeroDivisionError) and server.closed
+        assert "physics blew up" in capsys.readouterr().err
+        assert client.recv(0.01) is None  # and it stays quiet, without raising
+        client.close()
+    finally:
+        lst.close()
+
+
 def test_pipe_names_are_checked_and_unique() -> None:
     with pytest.raises(LinkError, match="inproc:NAME"):
         parse_url("inproc:has space")

@@ -6,12 +6,16 @@ A server calls :func:`listen` with a name and a ``pump`` callable; a client open
 through the kernel and no thread runs. When a client waits for input and has none, its end calls
 the server's ``pump`` first, so a server that only answers (the lockstep SITL) runs exactly when
 its client waits for it. The data are the same bytes a socket would carry (MAVLink frames,
-signed where signing is on); only the carrier differs.
+signed where signing is on); only the carrier differs. A server that raises inside ``pump`` ends
+like a crashed server process: its traceback goes to stderr, its end of the pipe is closed, and the
+client sees end of stream (:attr:`PipeEnd.eof`, :attr:`PipeEnd.pump_error`) instead of the exception.
 """
 
 from __future__ import annotations
 
+import sys
 import time
+import traceback
 from collections.abc import Callable
 
 from tvpomdp_hil.errors import LinkError
@@ -31,6 +35,8 @@ class PipeEnd(ByteEndpoint):
         self.url = url
         self.peer: PipeEnd | None = None
         self.pump: Callable[[], None] | None = None
+        self.pump_error: BaseException | None = None
+        """What the server raised inside :attr:`pump`, if it did (it is then gone)."""
         self._rx = bytearray()
         self.closed = False
         self.bytes_in = 0
@@ -92,7 +98,14 @@ class PipeEnd(ByteEndpoint):
     def wait_readable(self, timeout_s: float | None) -> bool:
         """True if bytes are there, after running the peer's pump once; sleeps briefly if still none."""
         if not self._rx and self.pump is not None and not self.closed:
-            self.pump()
+            try:
+                self.pump()
+            except Exception as exc:  # the server crashed: end of stream for us, as with a dead process
+                self.pump_error, self.pump = exc, None
+                print(f"{self.url}: in-process server failed:", file=sys.stderr)
+                traceback.print_exc(file=sys.stderr)
+                if self.peer is not None:
+                    self.peer.close()
         if self._rx:
             return True
         if timeout_s is None or timeout_s > 0:
