@@ -192,3 +192,15 @@ def test_a_sitl_process_refuses_inproc_links(capsys: pytest.CaptureFixture[str])
 
     assert main(["--link", "inproc:alone", "--lockstep"]) == 2  # nobody could ever connect to it
     assert "same process only" in capsys.readouterr().err
+
+
+def test_the_experiment_workers_transport_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    from tvpomdp_hil.experiment.worker import TRANSPORT_ENV, transport_choice
+
+    monkeypatch.delenv(TRANSPORT_ENV, raising=False)
+    assert transport_choice() == "inproc"
+    monkeypatch.setenv(TRANSPORT_ENV, "process")
+    assert transport_choice() == "process"
+    monkeypatch.setenv(TRANSPORT_ENV, "carrier-pigeon")
+    with pytest.raises(ConfigError, match="TVPOMDP_EXPERIMENT_TRANSPORT='carrier-pigeon'"):
+        transport_choice()

@@ -1,7 +1,8 @@
 """The experiment harness: the paper's Tables I and II (and a user's scenarios) as real SITL missions.
 
-:func:`run_experiment` plans every scenario × planner × seed (:mod:`.spec`), runs each as its own
-lockstep SITL process plus the controller in a worker process (:mod:`.worker`) on a local pool or
+:func:`run_experiment` plans every scenario × planner × seed (:mod:`.spec`), runs each as a
+lockstep SITL plus the controller in a worker process (:mod:`.worker`: both in it by default, the
+SITL as a process of its own with ``--transport process``) on a local pool or
 a Dask cluster (:mod:`.sweep`), and writes under ``out_dir``::
 
     logs/<run_id>.mcap       one MCAP per run (replayable with ``tvpomdp-hil replay``)

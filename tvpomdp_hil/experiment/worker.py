@@ -81,7 +81,8 @@ def _series_of(log_path: str) -> tuple[dict[str, Any], bool | None]:
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
-    """Fly one mission of the sweep here (SITL as a child process); never raises."""
+    """Fly one mission of the sweep here (the SITL in this process or as its child, :func:`transport_choice`);
+    never raises."""
     t0 = time.monotonic()
     row = base_row(spec)
     try:
