@@ -30,14 +30,14 @@ from tvpomdp_hil.scenarios import load_scenario
 from tvpomdp_hil.simulate import simulate
 
 
-def run_one(job: tuple[str, str, float, int]) -> tuple[float, float]:
-    """(task metric, CPU s) of one simulated mission: ``(scenario, planner, T̂ held, seed)``."""
-    scenario, planner, T_fixed, seed = job
+def run_one(job: tuple[str, str, float, int, dict[str, float]]) -> tuple[float, float]:
+    """(task metric, CPU s) of one simulated mission: ``(scenario, planner, T̂ held, seed, planner options)``."""
+    scenario, planner, T_fixed, seed, options = job
     sc = load_scenario(scenario)
     profile = load_profile(sc.vehicle)
     t0 = time.process_time()
     r = simulate(
-        profile, sc.mission, sc.schedule, BrainSettings(planner=planner, seed=seed, prior_T=T_fixed),
+        profile, sc.mission, sc.schedule, BrainSettings(planner=planner, seed=seed, prior_T=T_fixed, planner_options=dict(options)),
         np.random.default_rng(seed), duration_s=sc.duration_s, gps_sigma_m=sc.gps_sigma_m,
         gps_rate_hz=sc.gps_rate_hz, period_s=sc.disturbance_period_s,
     )
@@ -51,20 +51,31 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--T", default="0.1,0.5,0.9,1.0", help="comma-separated values T-hat is held at")
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
+    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a numeric planner option for every row, e.g. discount=0.99 (repeatable)")
     a = ap.parse_args(argv)
+    options: dict[str, float] = {}
+    for item in a.planner_option:
+        key, sep, value = item.partition("=")
+        try:
+            options[key.strip()] = float(value)
+        except ValueError:
+            ap.error(f"--planner-option wants KEY=NUMBER, got {item!r}")
+        if not sep or not key.strip():
+            ap.error(f"--planner-option wants KEY=NUMBER, got {item!r}")
     values = [float(x) for x in a.T.split(",")]
     if a.seeds < 2 or any(not 0.0 <= v <= 1.0 for v in values):
         ap.error("--seeds must be at least 2 and every --T value in [0, 1]")
     for scenario in a.scenario.split(","):
         kind = load_profile(load_scenario(scenario).vehicle).kind
-        jobs = [(scenario, "oracle", 0.5, s) for s in range(a.seeds)]
-        jobs += [(scenario, "nominal", v, s) for v in values for s in range(a.seeds)]
+        jobs = [(scenario, "oracle", 0.5, s, options) for s in range(a.seeds)]
+        jobs += [(scenario, "nominal", v, s, options) for v in values for s in range(a.seeds)]
         t0 = time.perf_counter()
         with ProcessPoolExecutor(max(1, a.jobs)) as ex:
             out = list(ex.map(run_one, jobs))
         metric = np.array([m for m, _ in out]).reshape(len(values) + 1, a.seeds)
         cpu = np.mean([c for _, c in out])
-        print(f"{scenario} ({TASK_METRIC[kind][1]}, {a.seeds} seeds, {cpu:.1f} s CPU per run, "
+        print(f"{scenario} {options or ''} ({TASK_METRIC[kind][1]}, {a.seeds} seeds, {cpu:.1f} s CPU per run, "
               f"{time.perf_counter() - t0:.0f} s wall)")
         print(f"  oracle (true T_t)   {metric[0].mean():8.2f}")
         for i, v in enumerate(values, start=1):
