@@ -204,3 +204,45 @@ def test_the_experiment_workers_transport_comes_from_the_environment(monkeypatch
     monkeypatch.setenv(TRANSPORT_ENV, "carrier-pigeon")
     with pytest.raises(ConfigError, match="TVPOMDP_EXPERIMENT_TRANSPORT='carrier-pigeon'"):
         transport_choice()
+
+
+@pytest.mark.slow
+def test_forked_runs_give_the_spawned_workers_rows_and_are_killed_at_their_limit(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    from tvpomdp_hil.experiment import worker
+    from tvpomdp_hil.experiment.report import METRIC_COLUMNS
+    from tvpomdp_hil.experiment.spec import plan_runs, select_scenarios
+
+    monkeypatch.delenv(worker.TRANSPORT_ENV, raising=False)
+    spec = plan_runs(select_scenarios(None, ["usv-s2"]), ["mpse"], [1], tmp_path, duration_s=30.0)[0]
+    forked, spawned = worker._attempt_forked(spec), worker._attempt_spawned(spec, None)
+    assert forked["status"] == spawned["status"] == "ok", (forked, spawned)
+    assert {c: forked[c] for c in METRIC_COLUMNS} == {c: spawned[c] for c in METRIC_COLUMNS}
+    assert forked["fixes"] >= 290
+
+    started: list[int] = []
+    real_start = worker._ForkedRun.__init__
+
+    def remember(self: worker._ForkedRun, proc: object) -> None:
+        real_start(self, proc)
+        started.append(self.pid)
+
+    monkeypatch.setattr(worker._ForkedRun, "__init__", remember)
+    long_run = plan_runs(select_scenarios(None, ["usv-s2"]), ["mpse"], [1], tmp_path, duration_s=600.0)[0]
+    monkeypatch.setattr(worker, "GRACE_S", 0.3 - long_run.wall_limit_s)  # the launcher gives up after 0.3 s
+    row = worker._attempt_forked(long_run)  # a run of several seconds at least: only the kill ends it so soon
+    assert row["status"] == "failed" and row["error"].startswith("killed:"), row
+    assert started
+    stat = Path(f"/proc/{started[0]}/stat")
+    deadline = time.monotonic() + 1.0
+    while stat.exists() and time.monotonic() < deadline:  # gone, or a zombie its fork server has yet to reap
+        try:
+            if stat.read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                break
+        except (OSError, IndexError):
+            break
+        time.sleep(0.05)
+    else:
+        assert not stat.exists(), "the killed run is still running"

@@ -194,7 +194,139 @@ def execute(spec_dict: dict[str, Any], python: str | None = None) -> dict[str, A
 
 
 def _attempt(spec: RunSpec, python: str | None) -> dict[str, Any]:
-    """One attempt in its own process group; kills the group on any way out."""
+    """One attempt in its own process group; kills the group on any way out.
+
+    In-process runs (the default transport) fork from a server that has imported the controller,
+    the planners and the SITL once (:data:`PRELOAD`; ~1.9 s of CPU per run otherwise); a run that
+    names its ``python``, the ``process`` transport, or a host that cannot fork such a server
+    (a daemonic Dask worker) starts a fresh interpreter.
+    """
+    if python is None and os.name == "posix" and transport_choice() == "inproc":
+        try:
+            return _attempt_forked(spec)
+        except _NoForkServer:
+            pass
+    return _attempt_spawned(spec, python)
+
+
+PRELOAD = ("tvpomdp_hil.session", "tvpomdp_hil.controller", "tvpomdp_hil.automission", "tvpomdp_hil.replay",
+           "tvpomdp_hil.planning", "sitl.cli", "sitl.server")
+"""Imported once by the fork server, so each forked run starts with them loaded."""
+
+_fork_lock = threading.Lock()
+_fork_ctx: Any = None
+
+
+class _NoForkServer(Exception):
+    """This process cannot start forked runs (use a fresh interpreter)."""
+
+
+def _fork_context() -> Any:
+    """The forkserver context, its server started with ``PYTHONHASHSEED=0`` as the spawned workers get."""
+    global _fork_ctx
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    with _fork_lock:
+        if _fork_ctx is not None:
+            return _fork_ctx
+        if multiprocessing.current_process().daemon:
+            raise _NoForkServer("a daemonic process cannot have children")
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(list(PRELOAD))
+        saved = os.environ.get("PYTHONHASHSEED")
+        os.environ["PYTHONHASHSEED"] = "0"  # hashing is fixed when the server's interpreter starts
+        try:
+            forkserver.ensure_running()
+        except Exception as exc:
+            raise _NoForkServer(str(exc)) from exc
+        finally:
+            if saved is None:
+                os.environ.pop("PYTHONHASHSEED", None)
+            else:
+                os.environ["PYTHONHASHSEED"] = saved
+        _fork_ctx = ctx
+        return ctx
+
+
+def _forked_main(spec_dict: dict[str, Any], conn: Any, log_path: str) -> None:
+    """A forked run: its own process group and output file, the row sent back as JSON."""
+    os.setsid()  # as the spawned worker's start_new_session: the launcher kills the whole group
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    row = run_one(RunSpec.from_dict(spec_dict))
+    conn.send(json.dumps(row, default=str))
+    conn.close()
+
+
+class _ForkedRun:
+    """What :func:`_kill_group` and :func:`kill_all_live` need of a forked run (``pid``, ``poll``, ``wait``)."""
+
+    def __init__(self, proc: Any) -> None:
+        self.proc = proc
+        self.pid = proc.pid
+
+    def poll(self) -> int | None:
+        return self.proc.exitcode
+
+    def wait(self, timeout_s: float | None = None) -> int | None:
+        self.proc.join(timeout_s)
+        return self.proc.exitcode
+
+
+def _attempt_forked(spec: RunSpec) -> dict[str, Any]:
+    t0 = time.monotonic()
+    ctx = _fork_context()
+    with tempfile.TemporaryDirectory(prefix="tvpomdp-worker-") as tmp:
+        log_path = str(Path(tmp) / "output.txt")
+        receiver, sender = ctx.Pipe(duplex=False)
+        try:
+            proc = ctx.Process(target=_forked_main, args=(spec.to_dict(), sender, log_path), daemon=False)
+            proc.start()
+        except Exception as exc:
+            receiver.close()
+            sender.close()
+            raise _NoForkServer(str(exc)) from exc
+        sender.close()
+        run = _ForkedRun(proc)
+        with _live_lock:
+            _live.add(run)  # type: ignore[arg-type]
+        try:
+            deadline = t0 + spec.wall_limit_s + GRACE_S
+            text = None
+            while text is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    _kill_group(run)  # type: ignore[arg-type]
+                    return failed_row(spec, f"killed: no result within the wall-time limit "
+                                            f"({spec.wall_limit_s:g} s) + {GRACE_S:g} s", time.monotonic() - t0)
+                if receiver.poll(min(remaining, 1.0)):
+                    try:
+                        text = receiver.recv()
+                    except (EOFError, OSError):  # the run died before sending its row
+                        break
+                elif proc.exitcode is not None:
+                    break
+            if text is not None:
+                run.wait(5)
+                return json.loads(text)
+            _kill_group(run)  # type: ignore[arg-type]
+            out = Path(log_path).read_text(encoding="utf-8", errors="replace") if Path(log_path).exists() else ""
+            tail = out.strip().splitlines()[-5:]
+            return failed_row(spec, f"worker exited {proc.exitcode} without a result: " + " | ".join(tail),
+                              time.monotonic() - t0)
+        finally:
+            receiver.close()
+            if proc.exitcode is None:
+                _kill_group(run)  # type: ignore[arg-type]
+            with _live_lock:
+                _live.discard(run)  # type: ignore[arg-type]
+
+
+def _attempt_spawned(spec: RunSpec, python: str | None) -> dict[str, Any]:
+    """One attempt as a fresh interpreter (``python -m tvpomdp_hil.experiment.worker``)."""
     t0 = time.monotonic()
     cmd = [python or sys.executable, "-m", "tvpomdp_hil.experiment.worker"]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -228,7 +360,10 @@ def _kill_group(proc: subprocess.Popen[str]) -> None:
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
-        pass
+        try:  # a forked run killed before its setsid(): no group of its own yet
+            os.kill(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
     if proc.poll() is None:
         try:
             proc.wait(5)
