@@ -3,7 +3,9 @@ side of the wire (streams, announcements, parameters); :mod:`sitl.handlers` is t
 
 Every incoming message is handled at the current simulated time; telemetry is due on simulated
 time; STATUSTEXT and state-change announcements go out on the tick they happen. In lockstep mode
-time moves only when a client sends a TIMESYNC request (see :mod:`sitl`).
+time moves only when a client sends a TIMESYNC request (see :mod:`sitl`). In the controller's own
+process (``inproc:`` links, :class:`sitl.cli.InprocSitl`) there is no loop at all: a client that waits
+for input runs :meth:`SitlServer.pump` (between :meth:`SitlServer.start` and :meth:`SitlServer.stop`).
 
 A simulated reboot (``ServerOptions.reboots``: start, duration in simulated s) makes the autopilot
 silent for the duration (nothing out, nothing handled; in lockstep the simulator's own TIMESYNC
