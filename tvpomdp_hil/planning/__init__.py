@@ -72,7 +72,11 @@ near the window is not mistaken for progress), ``outside`` the distance beyond `
 the goal, ``d`` and ``s`` are replaced by the path length left from the cell's nearest point of the
 path (its waypoints are guidance on the centreline). Padding cells are not backed up (absorbing),
 so a move that leaves the window is valued by this value-to-go. Cross-track and corridor distances
-are evaluated on every other cell and interpolated.
+are evaluated on every other cell and interpolated. With the option ``time_limit_s`` (off by
+default) ``C(w₀)`` counts only the waypoints the vehicle could still reach at full speed after the
+horizon before that mission time, plus ``TIE_BREAK`` (10⁻³) of the rest so that progress breaks the
+tie when nothing is in reach (:meth:`~tvpomdp_hil.planning.problem.GridTVPOMDP.reach_m`; a
+goal-only reward is left uncut).
 
 *Time-varying model.* Step ``k`` of the horizon uses ``T_k = clip(T̂ + k·ṡ, 0, 1)``, with ``ṡ``
 the change of ``T̂`` since the previous decision per decision step, clipped to ``±Δmax`` (``Δmax``

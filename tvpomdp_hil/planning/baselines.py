@@ -91,9 +91,11 @@ class _GridPlanning:
         deep_speeds: int = 1,
         deeper_speeds: int = 1,
         max_support: int = 64,
+        time_limit_s: float | None = None,
     ) -> None:
         self.extrapolate = extrapolate
         self.options = ProblemOptions(
+            time_limit_s=time_limit_s,
             horizon_steps=horizon_steps,
             discount=discount,
             delta_max=delta_max,
@@ -153,8 +155,10 @@ class _GridPlanning:
             return Decision(a.index, 0.0, None, beta + a.course_offset_rad, a.speed_mps, beta, {"done": True})
         return None
 
-    def _context(self, belief: GridBelief, progress: MissionProgress, T_seq: np.ndarray) -> _Context:
-        local = self._problem().local(belief, progress)
+    def _context(
+        self, belief: GridBelief, progress: MissionProgress, T_seq: np.ndarray, t_s: float | None = None
+    ) -> _Context:
+        local = self._problem().local(belief, progress, t_s=t_s)
         return _Context(*(getattr(local, f.name) for f in fields(LocalModel)), T_seq=T_seq)
 
     def _layered_values(self, ctx: _Context, policy: np.ndarray | None = None) -> tuple[list, list]:
@@ -305,7 +309,7 @@ class DTPOMDPPlanner(_GridPlanning):
             # only the layer's reduced action set has values: no per-action array
             return self._decision(ep.ctx, int(self.deep[rows[i]]), float(q[i]), None, info)
         T_seq = self._T_seq(t_s, T_hat)
-        ctx = self._context(belief, progress, T_seq)
+        ctx = self._context(belief, progress, T_seq, t_s)
         _, Q = self._layered_values(ctx)
         self._epoch = _Epoch(n, key, ctx, Q)
         q = qmdp_root_q(self._problem(), ctx.lay, ctx.cells, ctx.weights, T_seq)
@@ -469,7 +473,7 @@ class TAPBVIPlanner(_GridPlanning):
                 and self.clock() - start + self._root_cost_s >= self.time_budget_s
             )
 
-        ctx = self._context(belief, progress, self._T_seq(t_s, T_hat))
+        ctx = self._context(belief, progress, self._T_seq(t_s, T_hat), t_s)
         policy = self._default_policy(ctx)
         _, Q_mdp = self._layered_values(ctx)
         V_pi, _ = self._layered_values(ctx, policy)
@@ -742,7 +746,7 @@ class TADespotPlanner(_GridPlanning):
         if done is not None:
             return done
         start = self.clock() if self.clock is not None else 0.0
-        ctx = self._context(belief, progress, self._T_seq(t_s, T_hat))
+        ctx = self._context(belief, progress, self._T_seq(t_s, T_hat), t_s)
         V_mdp, _ = self._layered_values(ctx)
         V_pi, _ = self._layered_values(ctx, self._default_policy(ctx))
         model = _GridScenarioModel(self, ctx, V_mdp, V_pi, self.obs_block)

@@ -42,6 +42,7 @@ from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
 
 __all__ = [
     "MIN_VALUE_RATIO",
+    "TIE_BREAK",
     "GridTVPOMDP",
     "LocalLayout",
     "LocalModel",
@@ -51,6 +52,7 @@ __all__ = [
     "turn_offsets",
 ]
 
+TIE_BREAK = 1e-3  # weight of the waypoints out of reach by the time limit: progress breaks ties, no more
 MIN_VALUE_RATIO = 1e-6  # a waypoint's discounted value at the start of its leg, at least (see max_leg_m)
 
 
@@ -312,7 +314,8 @@ class ProblemOptions:
     ``aim_fraction`` / ``aim_levels`` (a waypoint passed within this fraction of the scored radius,
     at least one cell, pays in full, and by ``aim_levels`` equal steps less out to the scored
     radius), ``model_turns`` (waypoint credit on each move's track after the vehicle's turn from the
-    leg's bearing, :func:`turn_offsets`; ``False``: every course taken at once).
+    leg's bearing, :func:`turn_offsets`; ``False``: every course taken at once), ``time_limit_s``
+    (the task's time limit in mission seconds, ``None``: none; see :meth:`GridTVPOMDP.reach_m`).
     """
 
     horizon_steps: int | None = None
@@ -330,8 +333,11 @@ class ProblemOptions:
     aim_fraction: float = 0.5
     aim_levels: int = 3
     model_turns: bool = True
+    time_limit_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.time_limit_s is not None and not (math.isfinite(self.time_limit_s) and self.time_limit_s > 0.0):
+            raise ValueError(f"time_limit_s must be a positive number of seconds or None, got {self.time_limit_s}")
         if not 0.0 < self.aim_fraction <= 1.0:
             raise ValueError(f"aim_fraction must be in (0, 1], got {self.aim_fraction}")
         if self.aim_levels < 1:
@@ -440,6 +446,8 @@ class GridTVPOMDP:
         self._values[-1] = rw.goal
         self._stations = self.geometry.stations_m
         self._value_from = _value_from(self._values, self._stations, self.gamma, self.step_len_m)
+        self.time_limit_s = o.time_limit_s
+        self.step_s = float(profile.decision_step_s)
         # the terminal heuristic is smooth: evaluate it on every other cell and interpolate
         self._coarse_i, self._coarse_Mi = bilinear_upsample_matrix(self.ph, 2)
         self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
@@ -487,22 +495,52 @@ class GridTVPOMDP:
 
     # ------------------------------------------------------------------------------------ layout
 
-    def layout_for(self, belief: GridBelief, progress: MissionProgress, beta: float) -> LocalLayout:
+    def reach_m(self, t_s: float | None) -> float | None:
+        """How far (m) the vehicle can still go at full speed after a horizon that starts at mission
+        time ``t_s``, before the task's time limit; ``None`` when there is no limit (or no time given).
+
+        The terminal value counts only the waypoints within this distance along the path (one the
+        vehicle cannot reach in time is worth nothing). A reward that pays only the goal (the rover's
+        corridor) is left as it is: were the goal out of reach in time, every safe policy would cost the
+        same, and progress toward it is the tie-break. The horizon's own steps are not truncated: a
+        limit that falls inside the last horizon (the final ``horizon · step`` seconds) still pays their
+        crossings."""
+        if self.time_limit_s is None or t_s is None:
+            return None
+        left_s = self.time_limit_s - (float(t_s) + self.horizon * self.step_s)
+        return max(0.0, left_s) * self.step_len_m / self.step_s
+
+    def layout_for(
+        self, belief: GridBelief, progress: MissionProgress, beta: float, t_s: float | None = None
+    ) -> LocalLayout:
         """The window around the belief's mean in the leg frame of bearing ``beta`` (rad), with its
-        rewards and terminal heuristic; reused while the placement and progress stay the same."""
+        rewards and terminal heuristic (for a decision at mission time ``t_s``: what the time limit
+        leaves reachable, :meth:`reach_m`); reused while the placement, progress and the binding part
+        of that reach stay the same."""
         k = progress.next_index
         origin = self.mission.start if k == 0 else self.mission.waypoints[k - 1]
         frame = LegFrame(np.asarray(origin, float), beta)
         grid = Grid.around(
             frame, frame.to_frame(belief.mean_enu), self.cell, self.n_along, self.n_cross, self.along_fraction
         )
-        key = (k, beta, grid.u0, grid.v0)
+        reach = self.reach_m(t_s) if self.waypoint_value > 0.0 else None
+        if reach is not None:
+            # the limit binds only if the path left from beyond the window is longer than the reach
+            ahead_m = self._stations[-1] - self._stations[min(k, self._stations.size - 1)]
+            window_m = math.hypot(self.n_along + 2 * self.margin, self.pw) * self.cell
+            if reach > ahead_m + 2.0 * window_m:
+                reach = None
+            else:
+                reach = round(reach / self.cell) * self.cell  # whole cells: layouts are reused within one
+        key = (k, beta, grid.u0, grid.v0, reach)
         if self._layout is not None and self._layout.key == key:
             return self._layout
-        self._layout = self._build_layout(key, grid, progress)
+        self._layout = self._build_layout(key, grid, progress, reach)
         return self._layout
 
-    def _build_layout(self, key: tuple, grid: Grid, progress: MissionProgress) -> LocalLayout:
+    def _build_layout(
+        self, key: tuple, grid: Grid, progress: MissionProgress, reach_m: float | None = None
+    ) -> LocalLayout:
         na, nc, m, c = self.n_along, self.n_cross, self.margin, self.cell
         padded = Grid(grid.frame, grid.u0 - m * c, grid.v0 - m * c, c, na + 2 * m, nc + 2 * m)
         centres = padded.centres_enu()
@@ -549,7 +587,7 @@ class GridTVPOMDP:
             d = pts.reshape(padded.n_along, padded.n_cross, 2) - wps[target][:, None, :]
             togo = np.hypot(d[..., 0], d[..., 1]).ravel()
             n_rem = (togo + self._stations[-1] - self._stations[row_target]) / self.step_len_m
-            future = g ** (togo / self.step_len_m) * self._value_from[row_target]
+            future = g ** (togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
         else:
             # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
             # the distance-to-go is the path length left from the cell's nearest point of the path
@@ -587,6 +625,24 @@ class GridTVPOMDP:
             uv,
             values,
         )
+
+    def _reachable_value(self, target: np.ndarray, togo_m: np.ndarray, reach_m: float | None) -> np.ndarray:
+        """``C(w₀)`` of each cell (:func:`_value_from`), cut to the waypoints within ``reach_m`` of the
+        cell along its route (``togo`` to ``w₀``, then the path): ``C_j − γ^((s_K − s_j)/L)·C_K`` with
+        ``K`` the first waypoint out of reach, plus ``TIE_BREAK`` times the uncut ``C_j`` so that a
+        vehicle with nothing left in reach still makes progress rather than stopping (every plan then
+        scores the same on the task)."""
+        c = self._value_from[target]
+        if reach_m is None:
+            return c
+        s = self._stations
+        s_j = s[target]
+        first_out = np.searchsorted(s, s_j + (reach_m - togo_m), side="right")
+        first_out = np.maximum(first_out, target)  # a target itself out of reach: nothing is left
+        cut = first_out < s.size
+        k = np.minimum(first_out, s.size - 1)
+        tail = np.where(cut, self.gamma ** ((s[k] - s_j) / self.step_len_m) * self._value_from[k], 0.0)
+        return c - tail + TIE_BREAK * c
 
     def near_waypoints(self, grid: Grid, next_index: int) -> _NearWaypoints:
         """The waypoints the window's crossing rewards represent: from ``next_index`` on, while their
@@ -679,12 +735,15 @@ class GridTVPOMDP:
         """No waypoint is left to plan for: solvers then take :attr:`stop_action`."""
         return progress.done or progress.next_index >= len(self.mission.waypoints)
 
-    def local(self, belief: GridBelief, progress: MissionProgress, beta: float | None = None) -> LocalModel:
-        """The decision's :class:`LocalModel`: the layout around the belief's mean in the frame of
-        ``beta`` (default :meth:`reference_bearing`), the belief's support on it and the live cells."""
+    def local(
+        self, belief: GridBelief, progress: MissionProgress, beta: float | None = None, t_s: float | None = None
+    ) -> LocalModel:
+        """The decision's :class:`LocalModel` at mission time ``t_s``: the layout around the belief's mean
+        in the frame of ``beta`` (default :meth:`reference_bearing`), the belief's support on it and the
+        live cells."""
         if beta is None:
             beta = self.reference_bearing(belief, progress)
-        lay = self.layout_for(belief, progress, beta)
+        lay = self.layout_for(belief, progress, beta, t_s)
         cells, weights = self.support(belief.resampled(lay.grid).ravel())
         g = lay.grid
         mg = self.margin
