@@ -183,6 +183,13 @@ def test_markdown_tables_have_the_papers_layout_and_numbers(sweep: tuple[Path, d
     # a run planner's cells are "mean ± half-width (paper)"
     assert re.search(r"\| MPSE \| \d\.\d{3} ± \d\.\d{3} \(0\.228\) \| \d+\.\d ± \d+\.\d \(117\) \|", table1)
     assert "Failed runs" not in md
+    # the header's closed-loop speed and replay check: every log of the sweep replayed to its summary
+    speed = re.search(r"Closed loop: (\d+) simulated s in (\d+) s of run wall time, (\d+)× real time per run; "
+                      r"the whole sweep (\d+)× real time; (\d+)/(\d+) logs replay to their logged summary\.", md)
+    assert speed, md[:800]
+    n = len(runs_of(out))
+    assert int(speed[1]) == round(sum(r["duration_s"] for r in runs_of(out))) and int(speed[3]) > 1
+    assert int(speed[5]) == int(speed[6]) == n
 
 
 @pytest.mark.slow

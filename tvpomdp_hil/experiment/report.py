@@ -226,6 +226,27 @@ def latency_table(rows: list[dict[str, Any]], planners: list[str], scenarios: li
     return lines
 
 
+def speed_lines(rows: list[dict[str, Any]], meta: dict[str, Any]) -> list[str]:
+    """The sweep's closed-loop speed (simulated mission seconds per wall second, per run and for the whole
+    sweep) and how many logs replayed to their logged summary (checked when the plots are drawn)."""
+    ok = [r for r in rows if r.get("status") == "ok" and r.get("duration_s") and r.get("wall_s")]
+    if not ok:
+        return []
+    sim_s = sum(float(r["duration_s"]) for r in ok)
+    run_wall_s = sum(float(r["wall_s"]) for r in ok)
+    line = (f"Closed loop: {sim_s:.0f} simulated s in {run_wall_s:.0f} s of run wall time, "
+            f"{sim_s / run_wall_s:.0f}× real time per run")
+    if meta.get("wall_s"):
+        line += f"; the whole sweep {sim_s / float(meta['wall_s']):.0f}× real time"
+    checked = [r for r in rows if r.get("replay_matches") is not None]
+    if checked:
+        good = sum(1 for r in checked if r["replay_matches"] is True)
+        line += f"; {good}/{len(checked)} logs replay to their logged summary"
+    else:
+        line += "; replay not checked (--no-plots)"
+    return [line + ".", ""]
+
+
 def markdown_report(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     """The whole report: Tables I and II (those that ran), user sections, latency, failures."""
     planners_run: list[str] = list(meta["planners"])
@@ -241,6 +262,7 @@ def markdown_report(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     if code.get("commit"):
         out += [f"Code: {code['commit'][:12]}{' with local changes' if code.get('dirty') else ''}; "
                 f"{meta.get('scheduler', '')}; {meta.get('wall_s', 0.0):.0f} s wall.", ""]
+    out += speed_lines(rows, meta)
     if meta.get("interrupted"):
         out += [f"**Interrupted**: {len(rows)} of {meta.get('planned_runs')} runs completed.", ""]
     timed = sorted(p for p, o in (meta.get("planner_options") or {}).items() if o.get("time_budget_s") is not None)
