@@ -430,41 +430,58 @@ def gps_likelihood(grid: Grid, fix_enu: np.ndarray, sigma_m: float) -> tuple[np.
 
 
 def _capsule_interval(
-    x: np.ndarray, du: np.ndarray, dv: np.ndarray, r: float | np.ndarray
+    x: np.ndarray, k: np.ndarray, du: np.ndarray, dv: np.ndarray, radii: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Interval of ``y`` with the point ``(x, y)`` within ``r`` of the segment ``(0,0)→(du,dv)`` (lo > hi: empty)."""
-    inf = np.inf
-    lo = np.full(x.shape, inf)
-    hi = np.full(x.shape, -inf)
+    """Interval of ``y`` with the point ``(x, y)`` within ``r`` of the segment ``(0,0)→(du[k], dv[k])``
+    (lo > hi: empty), ``(len(radii), len(x))``: every radius at every point.
+
+    The capsule is the union of its two end disks and its band, convex, so the interval is the hull of
+    theirs. What depends on the move alone (length, direction) is computed once per move and what
+    depends on the point alone (the band's ends along the segment) once per point; only the parts
+    that depend on the radius run on the full ``(radius, point)`` batch. Numpy has no capsule
+    primitive; this is the minimum of passes over that batch, with the same arithmetic per element
+    as the one-radius formula.
+    """
+    inf, big = np.inf, 1e12
+    r = radii[:, None]
+    r2 = r * r
+    # per move: length and direction; a (near) zero component degenerates the band's bounds
+    L_m = np.hypot(du, dv)
+    Ls = np.where(L_m > 0, L_m, 1.0)
+    cu_m, cv_m = du / Ls, dv / Ls
+    ok_u_m = np.abs(cu_m) > 1e-12
+    ok_v_m = np.abs(cv_m) > 1e-12
+    cu, cv, L, dvk = cu_m[k], cv_m[k], L_m[k], dv[k]
+    ok_u, ok_v = ok_u_m[k], ok_v_m[k]
     # end disks
-    for cx, cy in ((np.zeros_like(du), np.zeros_like(dv)), (du, dv)):
-        h2 = r * r - (x - cx) ** 2
-        ok = h2 >= 0
-        h = np.sqrt(np.where(ok, h2, 0.0))
-        lo = np.where(ok, np.minimum(lo, cy - h), lo)
-        hi = np.where(ok, np.maximum(hi, cy + h), hi)
+    h2 = r2 - x * x
+    ok = h2 >= 0
+    h = np.sqrt(np.maximum(h2, 0.0))
+    lo = np.where(ok, -h, inf)
+    hi = np.where(ok, h, -inf)
+    xd = x - du[k]
+    h2 = r2 - xd * xd
+    ok = h2 >= 0
+    h = np.sqrt(np.maximum(h2, 0.0), out=h)
+    np.minimum(lo, dvk - h, out=lo, where=ok)
+    np.maximum(hi, dvk + h, out=hi, where=ok)
     # band: projection in [0, L], perpendicular distance <= r
-    L = np.hypot(du, dv)
-    Ls = np.where(L > 0, L, 1.0)
-    cu, cv = du / Ls, dv / Ls
-    big = 1e12
     with np.errstate(divide="ignore", invalid="ignore"):
-        ok_u = np.abs(cu) > 1e-12
-        a1 = np.where(ok_u, (x * cv - r) / cu, -big)
-        a2 = np.where(ok_u, (x * cv + r) / cu, big)
+        xcv = x * cv
+        a1 = np.where(ok_u, (xcv - r) / cu, -big)
+        a2 = np.where(ok_u, (xcv + r) / cu, big)
         # |cu| ~ 0 (pure lateral move): the band needs |x| <= r, y free (the t-range bounds it below)
         lat_ok = np.where(ok_u, True, np.abs(x) <= r)
-        b_lo, b_hi = np.minimum(a1, a2), np.maximum(a1, a2)
-        ok_v = np.abs(cv) > 1e-12
-        t1 = np.where(ok_v, (0.0 - x * cu) / cv, -big)
-        t2 = np.where(ok_v, (L - x * cu) / cv, big)
-        t_ok = np.where(ok_v, True, (x * cu >= 0) & (x * cu <= L))
+        xcu = x * cu
+        t1 = np.where(ok_v, (0.0 - xcu) / cv, -big)
+        t2 = np.where(ok_v, (L - xcu) / cv, big)
+        t_ok = np.where(ok_v, True, (xcu >= 0) & (xcu <= L)) & (L > 0)
         t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
-    band_lo = np.maximum(b_lo, t_lo)
-    band_hi = np.minimum(b_hi, t_hi)
-    band_ok = (L > 0) & lat_ok & t_ok & (band_lo <= band_hi)
-    lo = np.where(band_ok, np.minimum(lo, band_lo), lo)
-    hi = np.where(band_ok, np.maximum(hi, band_hi), hi)
+    band_lo = np.maximum(np.minimum(a1, a2), t_lo)
+    band_hi = np.minimum(np.maximum(a1, a2), t_hi)
+    band_ok = lat_ok & t_ok & (band_lo <= band_hi)
+    np.minimum(lo, band_lo, out=lo, where=band_ok)
+    np.maximum(hi, band_hi, out=hi, where=band_ok)
     return lo, hi
 
 
@@ -548,23 +565,27 @@ def waypoint_crossing_rewards(
         np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k]),
         np.where(x > (fl[k] + 1.0) * c + 1e-9, -1.0, -(1.0 - frac[k])),
     )
+    # a crossing with no share (a move that stays in its row) pays nothing at any radius
+    paid = share != 0.0
+    k, w, r, x, share = k[paid], w[paid], r[paid], x[paid], share[paid]
     vw = wps[w, 1]
     val_all = outcome_weight[k] * share * waypoint_values[w] / radii.size
     base_all = (outcome_action[k] * nr + r) * (nc + 1)
     # every crossing once per radius, as one flat batch (row-major: radius, then crossing)
     m_all = x.size
-    tile = (radii.size, 1)
-    ou, ov = (0.0, 0.0) if segment_offsets is None else (segment_offsets[k, 0], segment_offsets[k, 1])
-    lo, hi = _capsule_interval(
-        np.tile(x - ou, tile), np.tile(du[k], tile), np.tile(displacements[k, 1], tile), radii[:, None]
-    )
-    lo, hi = lo + ov, hi + ov
+    if segment_offsets is None:
+        lo, hi = _capsule_interval(x, k, du, displacements[:, 1], radii)
+    else:
+        lo, hi = _capsule_interval(x - segment_offsets[k, 0], k, du, displacements[:, 1], radii)
+        ov = segment_offsets[k, 1]
+        lo += ov
+        hi += ov
     # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
     j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
     j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
     j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
     j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
-    ok = (j_lo <= j_hi) & (lo <= hi) & (share != 0.0)
+    ok = (j_lo <= j_hi) & (lo <= hi)
     if not np.any(ok):
         return np.zeros((n_actions, nr, nc))
     base = np.broadcast_to(base_all, (radii.size, m_all))[ok]
