@@ -231,8 +231,8 @@ class _GridPlanning:
         A = len(self.profile.actions)
         disp, row, weight = m.root_outcomes
         r_all = m.crossing_rewards(
-            urows, grid, disp, row, weight, 2 * A, ctx.lay.wps_uv, ctx.lay.wp_values
-        )[:, rinv.ravel(), cols]
+            urows, grid, disp, row, weight, 2 * A, ctx.lay.wps_uv, ctx.lay.wp_values, at=(rinv.ravel(), cols)
+        )
         return r_all[:A], r_all[A:]
 
     def _decision(

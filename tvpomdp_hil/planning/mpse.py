@@ -82,8 +82,8 @@ def qmdp_root_q(
     L = problem.step_len_m
     near = (lay.wps_uv[:, 0] > u_rows[0] - L - grid.cell_m) & (lay.wps_uv[:, 0] <= u_rows[-1] + L + grid.cell_m)
     r_all = problem.crossing_rewards(
-        urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near]
-    )[:, rinv, cols]  # (2A, K)
+        urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], at=(rinv, cols)
+    )  # (2A, K)
     rn, rd = r_all[:A], r_all[A:]
     p = problem.interior[cells]  # (K,) flat padded index
     wn = (W1[p[None, :, None] + problem.root_n_off[:, None, :]] * problem.root_n_w[:, None, :]).sum(-1)

@@ -688,6 +688,7 @@ class GridTVPOMDP:
         n_actions: int,
         waypoints_uv: np.ndarray,
         waypoint_values: np.ndarray,
+        at: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """:func:`~tvpomdp_hil.model.waypoint_crossing_rewards` averaged over the aim radii: a waypoint
         passed within the inner one pays its value, and a share less per radius it falls outside.
@@ -698,7 +699,9 @@ class GridTVPOMDP:
         ``model_turns`` the radius test runs on each move's track after its turn from the frame's
         bearing (:func:`turn_offsets`; every step alike, so no plan gains by putting a turn off): a
         sharp turn at speed next to a waypoint misses it as the boat would, and the plan comes in
-        along the leg, slows down or aims wide of it instead."""
+        along the leg, slows down or aims wide of it instead. ``at`` (positions in ``u_rows``, columns)
+        picks those cells before the mix, for ``(n_actions, len(at[0]))``: the same values as indexing
+        the full result, at a fraction of the mixing cost when only a belief's support is needed."""
         key = (id(displacements), id(outcome_action), id(outcome_weight), n_actions)
         hit = self._shared.get(key)
         if hit is None or hit[0] is not displacements or hit[1] is not outcome_action or hit[2] is not outcome_weight:
@@ -721,6 +724,8 @@ class GridTVPOMDP:
             u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
             waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
         )
+        if at is not None:
+            return mix @ per_move[:, at[0], at[1]]
         return (mix @ per_move.reshape(moves.shape[0], -1)).reshape(n_actions, *per_move.shape[1:])
 
     # ------------------------------------------------------------------------------------ backups
