@@ -411,12 +411,18 @@ class TAPBVIPlanner(_GridPlanning):
         x = np.flatnonzero(pred)
         o = np.clip(x[:, None] + self.obs_off[None, :], 0, self.P - 1).ravel()
         w = (pred[x][:, None] * self.obs_w[None, :]).ravel()
-        gx = G[:, x]  # (J, n)
-        scores = np.stack(
-            [np.bincount(o, weights=w * np.repeat(g, self.obs_off.size), minlength=self.P) for g in gx]
-        )
         obs = np.flatnonzero(np.bincount(o, weights=w, minlength=self.P))
-        return obs, scores[:, obs]
+        # one bincount for every alpha over the reached observations only (bin ``j·(n_o+1) + o``; an
+        # observation of zero total weight goes to the spare last bin): per bin the same terms in the
+        # same order as one bincount per alpha, without ``J`` passes over the padded grid
+        n_o = obs.size
+        pos = np.full(self.P, n_o, np.int64)
+        pos[obs] = np.arange(n_o)
+        J = G.shape[0]
+        gw = np.repeat(G[:, x], self.obs_off.size, axis=1) * w[None, :]  # (J, n·n_off)
+        bins = (np.arange(J)[:, None] * (n_o + 1) + pos[o][None, :]).ravel()
+        scores = np.bincount(bins, weights=gw.ravel(), minlength=J * (n_o + 1)).reshape(J, n_o + 1)
+        return obs, scores[:, :n_o]
 
     def _successor(self, pred: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A posterior ``b^{a,o}`` for one observation simulated from ``pred``."""
