@@ -496,6 +496,7 @@ def waypoint_crossing_rewards(
     waypoint_values: np.ndarray,
     radius_m: float | np.ndarray,
     segment_offsets: np.ndarray | None = None,
+    columns: np.ndarray | None = None,
 ) -> np.ndarray:
     """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
 
@@ -514,14 +515,18 @@ def waypoint_crossing_rewards(
     enumerated once and one running sum. ``segment_offsets`` ``(K, 2)`` (m, frame; optional) moves
     each outcome's straight segment, for the radius test only, to run from the start plus its offset
     to there plus its displacement (the straight part of a step that begins with a turn); which rows
-    cross a station, and so the telescoping, still follow the displacement alone.
+    cross a station, and so the telescoping, still follow the displacement alone. ``columns``
+    (sorted, distinct; optional) evaluates only those columns, ``(n_actions, len(u_rows), len(columns))``:
+    each run is cut to the columns it covers, so the running sum spans those alone (a belief's support
+    at the root needs a few of ``n_cross``); the sums agree with the full result to rounding.
     """
     radii = np.atleast_1d(np.asarray(radius_m, dtype=float)).ravel()
     rows = np.asarray(u_rows, dtype=np.int64)
     nr, nc = rows.size, grid.n_cross
+    n_out = nc if columns is None else len(columns)
     wps = np.asarray(waypoints_uv, dtype=float).reshape(-1, 2)
     if wps.size == 0 or rows.size == 0 or len(displacements) == 0:
-        return np.zeros((n_actions, nr, nc))
+        return np.zeros((n_actions, nr, n_out))
     uc = grid.u_centres[rows]
     if np.any(np.diff(uc) < 0):
         raise ValueError("u_rows must be sorted")
@@ -555,7 +560,7 @@ def waypoint_crossing_rewards(
         rs.append(r_lo.ravel()[pair] + (np.arange(total) - first))
         sg.append(np.full(total, sign))
     if not ks:
-        return np.zeros((n_actions, nr, nc))
+        return np.zeros((n_actions, nr, n_out))
     k, w, r, sign = (np.concatenate(a) for a in (ks, ws, rs, sg))
     x = wps[w, 0] - uc[r]
     # share of the landing mass (split 1-f / f between the rows fl and fl+1 above the start) that ends
@@ -587,12 +592,20 @@ def waypoint_crossing_rewards(
     j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
     ok = (j_lo <= j_hi) & (lo <= hi)
     if not np.any(ok):
-        return np.zeros((n_actions, nr, nc))
+        return np.zeros((n_actions, nr, n_out))
     base = np.broadcast_to(base_all, (radii.size, m_all))[ok]
     val = np.broadcast_to(val_all, (radii.size, m_all))[ok]
+    j_lo, j_hi = j_lo[ok], j_hi[ok]
+    if columns is not None:
+        # the run [j_lo, j_hi] of cells covers the chosen columns [searchsorted(lo), searchsorted(hi+1))
+        cols = np.asarray(columns, dtype=np.int64)
+        base = base // (nc + 1) * (n_out + 1)
+        j_lo = np.searchsorted(cols, j_lo, side="left")
+        j_hi = np.searchsorted(cols, j_hi, side="right") - 1
+        nc = n_out
     n = n_actions * nr * (nc + 1)
-    diff = np.bincount(base + j_lo[ok], weights=val, minlength=n) - np.bincount(
-        base + j_hi[ok] + 1, weights=val, minlength=n
+    diff = np.bincount(base + j_lo, weights=val, minlength=n) - np.bincount(
+        base + j_hi + 1, weights=val, minlength=n
     )
     # every run closes inside its own row block, so one flat running sum fills them all
     out = np.cumsum(diff).reshape(n_actions, nr, nc + 1)

@@ -700,8 +700,9 @@ class GridTVPOMDP:
         bearing (:func:`turn_offsets`; every step alike, so no plan gains by putting a turn off): a
         sharp turn at speed next to a waypoint misses it as the boat would, and the plan comes in
         along the leg, slows down or aims wide of it instead. ``at`` (positions in ``u_rows``, columns)
-        picks those cells before the mix, for ``(n_actions, len(at[0]))``: the same values as indexing
-        the full result, at a fraction of the mixing cost when only a belief's support is needed."""
+        evaluates only those cells' columns and picks the cells before the mix, for
+        ``(n_actions, len(at[0]))``: the values of the full result (to rounding) at a fraction of the
+        cost when only a belief's support is needed."""
         key = (id(displacements), id(outcome_action), id(outcome_weight), n_actions)
         hit = self._shared.get(key)
         if hit is None or hit[0] is not displacements or hit[1] is not outcome_action or hit[2] is not outcome_weight:
@@ -720,12 +721,17 @@ class GridTVPOMDP:
                 self._shared.clear()
             self._shared[key] = hit
         moves, mix, offsets = hit[3], hit[4], hit[5]
+        if at is not None:
+            columns, col_of = np.unique(at[1], return_inverse=True)
+            per_move = waypoint_crossing_rewards(
+                u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
+                waypoints_uv, waypoint_values, self.aim_radii_m, offsets, columns,
+            )
+            return mix @ per_move[:, at[0], col_of.ravel()]
         per_move = waypoint_crossing_rewards(
             u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
             waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
         )
-        if at is not None:
-            return mix @ per_move[:, at[0], at[1]]
         return (mix @ per_move.reshape(moves.shape[0], -1)).reshape(n_actions, *per_move.shape[1:])
 
     # ------------------------------------------------------------------------------------ backups
