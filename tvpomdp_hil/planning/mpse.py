@@ -57,7 +57,11 @@ def values_after_root(problem: GridTVPOMDP, lay: LocalLayout, T_seq: np.ndarray)
         sel, basis = problem.move_ops["deep" if d == 1 else "deeper"]
         Y = (basis.shifts @ W).reshape(basis.n_moves, -1)  # every shared move applied once
         coef = T * basis.w_nom + (1.0 - T) * basis.w_dev
-        q = T * lay.deep_rn[sel] + (1.0 - T) * lay.deep_rd[sel]
+        if sel.size == lay.deep_rn.shape[0]:  # the level keeps every row: no gathered copies
+            q = T * lay.deep_rn
+            q += (1.0 - T) * lay.deep_rd
+        else:
+            q = T * lay.deep_rn[sel] + (1.0 - T) * lay.deep_rd[sel]
         for k in range(coef.shape[1]):
             q += coef[:, k, None] * Y[basis.idx[:, k]]
         v_in = q.max(axis=0)
