@@ -185,16 +185,23 @@ def test_link_cut_for_5_s_is_detected_and_commanding_resumes(tmp_path: Path, sta
     assert s["waypoints_reached"] >= 10, s  # measured 12: the boat kept going after the outage
 
 
-def test_mode_changed_under_it_stops_commanding(tmp_path: Path, start_sitl, run_controller,
-                                                connect_gcs: Callable[..., Gcs]) -> None:
-    log = tmp_path / "takeover.mcap"
+def _pilot_takes_over(tmp_path: Path, start_sitl, run_controller, connect_gcs: Callable[..., Gcs],
+                      custom_mode: int) -> tuple[dict, Path, Gcs]:
+    """Fly usv-s2 under the controller, then a second GCS switches the mode (DO_SET_MODE ``custom_mode``)
+    once the vehicle is armed in GUIDED; the run's summary, its log and the pilot's link."""
+    log = tmp_path / f"takeover{custom_mode}.mcap"
     sitl = start_sitl(["--scenario", "usv-s2", "--lockstep", *TWO_LINKS])
     p = run_controller(sitl, "--duration", "120", log=log)
     pilot = connect_gcs(second_link(sitl), sysid=250)
     pilot.heartbeat(lambda m: m.custom_mode == 15 and m.base_mode & 128, timeout=60)
     time.sleep(0.5)
-    pilot.m.mav.command_long_send(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0)  # DO_SET_MODE HOLD
-    s = summary_of(p, timeout=60)
+    pilot.m.mav.command_long_send(1, 1, 176, 0, 1, custom_mode, 0, 0, 0, 0, 0)
+    return summary_of(p, timeout=60), log, pilot
+
+
+def test_mode_changed_under_it_stops_commanding(tmp_path: Path, start_sitl, run_controller,
+                                                connect_gcs: Callable[..., Gcs]) -> None:
+    s, log, _ = _pilot_takes_over(tmp_path, start_sitl, run_controller, connect_gcs, 4)  # HOLD
     assert "pilot took over" in s["end_reason"], s["end_reason"]
     assert "pilot_took_over" in [e["kind"] for e in events(log)]
 
@@ -202,14 +209,7 @@ def test_mode_changed_under_it_stops_commanding(tmp_path: Path, start_sitl, run_
 def test_takeover_to_manual_is_left_to_the_pilot(tmp_path: Path, start_sitl, run_controller,
                                                  connect_gcs: Callable[..., Gcs]) -> None:
     """A pilot who switches to MANUAL keeps MANUAL: the controller's end-of-mission HOLD is not sent."""
-    log = tmp_path / "manual.mcap"
-    sitl = start_sitl(["--scenario", "usv-s2", "--lockstep", *TWO_LINKS])
-    p = run_controller(sitl, "--duration", "120", log=log)
-    pilot = connect_gcs(second_link(sitl), sysid=250)
-    pilot.heartbeat(lambda m: m.custom_mode == 15 and m.base_mode & 128, timeout=60)
-    time.sleep(0.5)
-    pilot.m.mav.command_long_send(1, 1, 176, 0, 1, 0, 0, 0, 0, 0, 0)  # DO_SET_MODE MANUAL
-    s = summary_of(p, timeout=60)
+    s, log, pilot = _pilot_takes_over(tmp_path, start_sitl, run_controller, connect_gcs, 0)  # MANUAL
     assert "pilot took over" in s["end_reason"], s["end_reason"]
     kinds = [e["kind"] for e in events(log)]
     assert "pilot_took_over" in kinds and "hold" not in kinds and "hold_failed" not in kinds, kinds
