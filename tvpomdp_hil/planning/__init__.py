@@ -74,8 +74,8 @@ path (its waypoints are guidance on the centreline). Padding cells are not backe
 so a move that leaves the window is valued by this value-to-go. Cross-track and corridor distances
 are evaluated on every other cell and interpolated. With the option ``time_limit_s`` (off by
 default) ``C(w₀)`` counts only the waypoints the vehicle could still reach at full speed after the
-horizon before that mission time, plus ``TIE_BREAK`` (10⁻³) of the rest so that progress breaks the
-tie when nothing is in reach (:meth:`~tvpomdp_hil.planning.problem.GridTVPOMDP.reach_m`; a
+horizon before that mission time, plus ``TIE_BREAK`` (10⁻³) of the uncut value so that progress breaks
+the tie when nothing is in reach (:meth:`~tvpomdp_hil.planning.problem.GridTVPOMDP.reach_m`; a
 goal-only reward is left uncut).
 
 *Time-varying model.* Step ``k`` of the horizon uses ``T_k = clip(T̂ + k·ṡ, 0, 1)``, with ``ṡ``

@@ -52,7 +52,7 @@ __all__ = [
     "turn_offsets",
 ]
 
-TIE_BREAK = 1e-3  # weight of the waypoints out of reach by the time limit: progress breaks ties, no more
+TIE_BREAK = 1e-3  # share of the uncut value-to-go kept under a time limit: progress breaks ties, no more
 MIN_VALUE_RATIO = 1e-6  # a waypoint's discounted value at the start of its leg, at least (see max_leg_m)
 
 
