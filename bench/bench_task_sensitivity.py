@@ -10,7 +10,7 @@ screening figure, the SITL run is the measurement). It prints the task metric pe
 (USV: waypoints reached, rover: cost incurred; higher is better) and its paired difference to the
 oracle with the 95 % half-width. A task whose metric is flat in ``T̂`` — every row within its
 interval of the oracle — cannot tell a good estimate from a bad one, whatever estimator feeds it:
-``oracle − nominal`` there is zero by construction, not by luck. Seed ``k`` gives every row the same
+``oracle − nominal`` is then zero because the task does not depend on ``T̂``, not by chance. Seed ``k`` gives every row the same
 disturbance draws.
 """
 
