@@ -6,24 +6,37 @@ summary: it streams records from the start (mcap's ``StreamReader``), yields eve
 every complete chunk, and stops cleanly at the first unreadable record, reporting
 ``truncated=True`` and how many messages it read. :func:`recover` rewrites that readable prefix
 into a complete, indexed MCAP.
+
+Reading is the stream reader's, record for record, at less cost per record (:func:`_stream_records`): the
+file is memory-mapped and complete Message records are cut out of it directly; a reader given ``topics``
+does not build the messages of the other channels, and most of a run log is raw ``/mavlink/*`` frames
+that the replay never reads.
 """
 
 from __future__ import annotations
 
 import json
+import mmap
 import os
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk, read_magic
 from mcap.writer import CompressionType, Writer
 
 from tvpomdp_hil.errors import LogError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEADER = struct.Struct("<BQ")  # opcode, length of what follows
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+RECORD_SIZE_LIMIT = 1 << 30
 
 
 class LogRecord(NamedTuple):
@@ -65,6 +78,83 @@ def _check_file(path: Path) -> None:
         raise LogError(f"log {path}: empty file, not an MCAP log")
     if not MCAP_MAGIC.startswith(head) or (len(head) == len(MCAP_MAGIC) and head != MCAP_MAGIC):
         raise LogError(f"log {path}: not an MCAP file (bad magic {head!r})")
+
+
+class _SkippingStreamReader(StreamReader):
+    """mcap's ``StreamReader`` that reads the Message records of ``skip`` channels as bytes and drops them.
+
+    mcap 1.6 offers no channel filter for unchunked files (they have no message index), and its
+    per-message ``Message.read`` is most of a log's read time. A skipped record is still read whole, so
+    the records that follow, the truncation point and its error are those of the plain stream reader:
+    a record cut short is parsed by ``Message.read`` from the bytes that are there, which raises what
+    reading it from the file would have raised.
+    """
+
+    def __init__(self, stream: Any, skip: set[int], **kwargs: Any) -> None:
+        super().__init__(stream, **kwargs)
+        self.skip = skip
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode != Opcode.MESSAGE or length < _MESSAGE_FIELDS.size:
+            return super()._read_record(opcode, length)
+        body = self._stream.read(length)
+        if len(body) < length:
+            return Message.read(ReadDataStream(BytesIO(body)), length)
+        channel_id, sequence, log_time, publish_time = _MESSAGE_FIELDS.unpack_from(body)
+        if channel_id in self.skip:
+            return None
+        return Message(channel_id=channel_id, log_time=log_time, data=body[_MESSAGE_FIELDS.size:],
+                       publish_time=publish_time, sequence=sequence)
+
+
+def _stream_records(f: Any, skip: set[int]) -> Iterator[Any]:
+    """The records ``StreamReader(f).records`` yields (bar the messages of ``skip`` channels), faster.
+
+    Hand-written because mcap's reader spends ~10 µs of Python per record on its generic loop (three
+    reads and a dispatch) and a USV run log has ~94 k records. Complete Message records are cut out
+    of the memory-mapped file here; every other record is read by mcap's own record readers at its
+    offset; from the first record whose header or body runs past the end of the file (or past
+    :data:`RECORD_SIZE_LIMIT`) on, mcap's stream reader reads the rest, so a truncated log ends at the
+    same record with the same error as it would under mcap alone.
+    """
+    try:
+        buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    except (ValueError, OSError, AttributeError):  # not mappable: mcap's stream reader throughout
+        yield from _SkippingStreamReader(f, skip, record_size_limit=RECORD_SIZE_LIMIT).records
+        return
+    with buf:
+        reader = _SkippingStreamReader(buf, skip, skip_magic=True, record_size_limit=RECORD_SIZE_LIMIT)
+        stream = reader._stream
+        read_magic(stream)
+        end, pos = len(buf), buf.tell()
+        header, fields = _RECORD_HEADER, _MESSAGE_FIELDS
+        while pos + header.size <= end:
+            opcode, length = header.unpack_from(buf, pos)
+            body = pos + header.size
+            if length > RECORD_SIZE_LIMIT or body + length > end:
+                break
+            if opcode == Opcode.MESSAGE and length >= fields.size:
+                pos = body + length
+                channel_id, sequence, log_time, publish_time = fields.unpack_from(buf, body)
+                if channel_id not in skip:
+                    yield Message(channel_id=channel_id, log_time=log_time, data=buf[body + fields.size:pos],
+                                  publish_time=publish_time, sequence=sequence)
+                continue
+            buf.seek(body)
+            record = reader._read_record(opcode, length)
+            padding = length - (buf.tell() - body)
+            if padding > 0:
+                stream.read(padding)
+            if isinstance(record, Chunk):
+                yield from breakup_chunk(record)
+            elif record:
+                yield record
+            if isinstance(record, Footer):
+                read_magic(stream)
+                return
+            pos = buf.tell()
+        buf.seek(pos)
+        yield from reader.records
 
 
 class LogReader:
@@ -132,10 +222,11 @@ class LogReader:
     def _raw_records(self) -> Iterator[tuple[Channel, Message]]:
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        skip: set[int] = set()  # ids of channels whose messages nobody asked for
         self.metadata = {}
         try:
             with open(self.path, "rb") as f:
-                for record in StreamReader(f, record_size_limit=1 << 30).records:
+                for record in _stream_records(f, skip):
                     if isinstance(record, Message):
                         channel = channels.get(record.channel_id)
                         if channel is None:
@@ -146,6 +237,10 @@ class LogReader:
                         schemas[record.id] = record
                     elif isinstance(record, Channel):
                         channels[record.id] = record
+                        if self.topics is not None and record.topic not in self.topics:
+                            skip.add(record.id)
+                        else:
+                            skip.discard(record.id)
                         schema = schemas.get(record.schema_id)
                         self.channels.setdefault(record.topic, ChannelInfo(
                             record.topic, record.message_encoding,
