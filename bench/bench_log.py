@@ -9,7 +9,8 @@ Each simulated control cycle (0.1 s of a USV mission) logs a realistic mix:
 * a chunk flush every 0.5 s of mission time (every 5 cycles), as in a live run.
 
 Run:  .venv/bin/python bench/bench_log.py [--cycles N] [--compression zstd|lz4|none]
-Prints per-record and per-cycle cost and the cost as % of the 100 ms loop period.
+Prints per-record and per-cycle cost (wall) and the cost as % of the 100 ms loop period, and the CPU
+time per record (process time: what to compare on a loaded machine).
 """
 
 from __future__ import annotations
@@ -44,13 +45,13 @@ def sample_frames() -> dict[str, bytes]:
     }
 
 
-def run(cycles: int, compression: str, path: str, chunked: bool = False) -> tuple[float, int, list[float]]:
+def run(cycles: int, compression: str, path: str, chunked: bool = False) -> tuple[float, int, list[float], float]:
     frames = sample_frames()
     weights = [1.0 / 20] * 20
     per_cycle: list[float] = []
     records = 0
     sim = {"t": 0.0}  # mission time: the writer flushes every 0.5 s of it, i.e. every 5 cycles, as live
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     with LogWriter(path, metadata={"bench": "bench_log", "cycles": cycles}, compression=compression, chunked=chunked,
                    clock=lambda: sim["t"]) as w:
         for i in range(cycles):
@@ -82,7 +83,7 @@ def run(cycles: int, compression: str, path: str, chunked: bool = False) -> tupl
             per_cycle.append(time.perf_counter() - start)
         records = w.message_count
     total = time.perf_counter() - t0  # includes open, metadata, periodic flushes and close
-    return total, records, per_cycle
+    return total, records, per_cycle, time.process_time() - cpu0
 
 
 def main() -> None:
@@ -94,7 +95,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "bench.mcap")
-        total, records, per_cycle = run(args.cycles, args.compression, path, args.chunked)
+        total, records, per_cycle, cpu = run(args.cycles, args.compression, path, args.chunked)
         size = os.path.getsize(path)
     mean_cycle = statistics.fmean(per_cycle)
     p99_cycle = sorted(per_cycle)[int(0.99 * (len(per_cycle) - 1))]
@@ -102,6 +103,7 @@ def main() -> None:
     print(f"cycles {args.cycles}  records {records} ({records / args.cycles:.1f}/cycle)  "
           f"file {size / 1e6:.2f} MB ({args.compression if args.chunked else 'unchunked, uncompressed'})")
     print(f"per record           {per_record_us:7.2f} us   (total {total:.3f} s incl. flushes and close)")
+    print(f"per record, CPU      {cpu / records * 1e6:7.2f} us   (process time {cpu:.3f} s)")
     print(f"per cycle, mean      {mean_cycle * 1e3:7.3f} ms   = {100 * mean_cycle / LOOP_PERIOD_S:5.2f} % "
           f"of the {LOOP_PERIOD_S * 1e3:.0f} ms loop")
     print(f"per cycle, p99       {p99_cycle * 1e3:7.3f} ms   = {100 * p99_cycle / LOOP_PERIOD_S:5.2f} %")

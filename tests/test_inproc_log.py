@@ -1,4 +1,4 @@
-"""The log writer's own path for raw frames (the bulk of a run's messages) writes what mcap writes."""
+"""The log writer's own path for messages (raw frames and JSON records) writes what mcap writes."""
 
 from __future__ import annotations
 

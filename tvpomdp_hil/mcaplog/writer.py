@@ -154,12 +154,12 @@ class LogWriter:
         from tvpomdp_hil import __version__
 
         self._writer.start(profile=PROFILE, library=f"tvpomdp-hil/{__version__}")
-        # Raw frames (most of a run's ~90 k messages) skip mcap's add_message, which builds a dataclass
-        # and a BytesIO record with seeks per message: unchunked, a message is only its record appended
-        # to the file, so write_raw appends the same bytes itself and keeps the writer's statistics (the
+        # Messages (a run has ~90 k) skip mcap's add_message, which builds a dataclass and a BytesIO
+        # record with seeks per message: unchunked, a message is only its record appended to the file,
+        # so write_raw and write append the same bytes themselves and keep the writer's statistics (the
         # summary's counts and times) as add_message would; a schema or channel record mcap still holds
-        # in its record builder goes out first, as add_message's own flush would. JSON records, chunked
-        # logs and an mcap without these internals take add_message.
+        # in its record builder goes out first, as add_message's own flush would. Chunked logs and an
+        # mcap without these internals take add_message.
         parts = [getattr(self._writer, f"_Writer__{n}", None) for n in ("statistics", "record_builder", "flush")]
         self._stats = None if chunked or None in parts else parts[0]
         self._pending_records, self._flush_records = parts[1], parts[2]
@@ -250,7 +250,11 @@ class LogWriter:
         except TypeError as exc:
             raise LogError(f"{topic}: {exc}") from exc
         with critical:  # a schema, a channel and a message: whole records or none (see interrupts)
-            self._add(topic, self._json_channel(topic, schema_name, schema), t, data, publish_time_ns)
+            cid = self._json_channel(topic, schema_name, schema)
+            if self._stats is None:
+                self._add(topic, cid, t, data, publish_time_ns)
+            else:
+                self._append_message(topic, cid, t, data, t if publish_time_ns is None else int(publish_time_ns))
 
     def write_raw(self, topic: str, data: bytes, log_time_ns: int, *, encoding: str = MAVLINK_ENCODING,
                   publish_time_ns: int | None = None) -> None:
