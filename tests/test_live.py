@@ -25,7 +25,8 @@ from mcap.reader import make_reader
 
 from tvpomdp_hil.errors import ConfigError
 from tvpomdp_hil.live import LIVE_TOPICS, LiveView
-from tvpomdp_hil.mcaplog.schemas import location_fix
+from tvpomdp_hil.mcaplog.writer import encode_json
+from tvpomdp_hil.records import GpsFix
 
 CLI = str(Path(sys.executable).parent / "tvpomdp-hil")
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -58,18 +59,22 @@ def message_data(frame: bytes) -> tuple[int, int, bytes]:
     return sub_id, t_ns, frame[13:]
 
 
+FIX = GpsFix(2_000_000_000, 40.5, -88.5, 210.0, 1.5)
+
+
 def test_live_view_sends_a_logged_record_only_to_subscribers() -> None:
-    """In-process: the advertised channels carry the log's schema names; a record reaches a subscriber as the log's JSON."""
+    """In-process: the advertised channels carry the log's schema names; a typed record reaches a subscriber
+    on its type's topic as the log's JSON bytes of its log form."""
 
     async def client(view: LiveView) -> tuple[dict[str, dict], tuple[int, int, bytes]]:
         async with websockets.connect(view.url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
             channels = await advertised(ws, set(LIVE_TOPICS))
-            view("/fix", location_fix(1_000, 40.0, -88.0, 200.0), 1_000)  # nobody subscribed yet: not sent
+            view(GpsFix(1_000, 40.0, -88.0, 200.0), 1_000)  # nobody subscribed yet: not sent
             assert view.sent == {}
             await subscribe(ws, channels, ("/fix",))
             deadline = time.monotonic() + RECV_TIMEOUT_S
             while not view.sent and time.monotonic() < deadline:  # until the server has the subscription
-                view("/fix", location_fix(2_000_000_000, 40.5, -88.5, 210.0), 2_000_000_000)
+                view(FIX, 2_000_000_000)
                 await asyncio.sleep(0.05)
             frame = await asyncio.wait_for(ws.recv(), RECV_TIMEOUT_S)
             assert isinstance(frame, bytes)
@@ -82,6 +87,7 @@ def test_live_view_sends_a_logged_record_only_to_subscribers() -> None:
     assert channels["/event"]["schemaName"] == "foxglove.Log"
     assert channels["/decision"]["schemaName"] == "tvpomdp.Decision"
     assert {c["encoding"] for c in channels.values()} == {"json"}
+    assert payload == encode_json(FIX.to_log())
     fix = json.loads(payload)
     assert sub_id == 1 and t_ns == 2_000_000_000
     assert (fix["latitude"], fix["longitude"], fix["altitude"]) == (40.5, -88.5, 210.0)

@@ -18,7 +18,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 # model, filter, estimators, planners: no I/O at all
-CORE = ["model", "belief", "evidence", "estimation", "planning", "rollout", "schedules", "missions", "brain", "simulate"]
+CORE = ["model", "belief", "evidence", "estimation", "planning", "rollout", "schedules", "missions", "brain", "simulate",
+        "records"]
 FORBIDDEN_CLOSURE = ["serial", "pymavlink", "mcap", "tvpomdp_hil.mav", "tvpomdp_hil.mcaplog", "sitl"]
 FORBIDDEN_IMPORTS = {"socket", "serial", "pymavlink", "mcap", "subprocess", "select", "time", "datetime", "threading"}
 FORBIDDEN_CALLS = {"open", "input", "print"}

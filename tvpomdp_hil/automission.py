@@ -33,20 +33,18 @@ from .mav import codec
 from .mav.dialect import mavlink
 from .mav.link import connect
 from .mav.vehicle import EventKind, Vehicle
-from .mcaplog import topics
-from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
+from .mcaplog.schemas import log_level_from_mav_severity
+from .mcaplog.topics import MISSION_REACHED  # noqa: F401  (re-exported: defined here before)
 from .mcaplog.writer import LogWriter
-from .metrics import AUTO_STEP, TRACK, RunMetrics, mission_to_metadata
+from .metrics import RunMetrics, mission_to_metadata
 from .missions import Mission
 from .profiles import VehicleProfile
+from .records import AutoStep, MissionItemReached, StatusText, TrackPoint, TruthPosition, TruthT
 from .runloop import RunLoop, RunResult
 from .session import RunOptions, default_log_path
 
 AUTO_PLANNER = "autopilot-auto"
 """The planner name of a run flown in AUTO (the experiment's ``--planners autopilot-auto``)."""
-
-MISSION_REACHED = "/mission/reached"
-"""Each MISSION_ITEM_REACHED the autopilot sent: ``{"t_s", "seq"}``."""
 
 MISSION_TYPES = frozenset({"MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "MISSION_ITEM_REACHED",
                            "MISSION_CURRENT"})
@@ -257,19 +255,18 @@ class AutoMissionRunner(RunLoop):
             self._on_fix(item)
         elif isinstance(item, codec.SimState) and self.truth and self.origin is not None:
             t_ns = self._now_ns()
-            self.emit(topics.TRUTH_POSITION, location_fix(t_ns, item.lat_deg, item.lon_deg, 0.0, frame_id="truth"), t_ns)
+            self.emit(TruthPosition(t_ns, item.lat_deg, item.lon_deg), t_ns)
         elif isinstance(item, codec.NamedValue) and self.truth and item.name == codec.TRUE_T_NAME:
             t_ns = self._now_ns()
-            self.emit(topics.TRUTH_T, {"t_s": self.mission_time(t_ns / 1e9), "T": item.value}, t_ns)
+            self.emit(TruthT(self.mission_time(t_ns / 1e9), item.value), t_ns)
         elif isinstance(item, codec.GlobalPosition) and self.t0_boot_s is not None and self.origin is not None:
             if math.isfinite(item.lat_deg) and math.isfinite(item.lon_deg):
                 t_ns = self._now_ns()
                 e, n, _ = self.origin.to_enu(item.lat_deg, item.lon_deg)
-                self.emit(TRACK, {"t_s": self.mission_time(t_ns / 1e9), "east_m": e, "north_m": n}, t_ns)
+                self.emit(TrackPoint(self.mission_time(t_ns / 1e9), e, n), t_ns)
         elif isinstance(item, codec.StatusText):
             t_ns = self._now_ns()
-            self.publish(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
-                                                      name="autopilot"), t_ns)
+            self.emit(StatusText(t_ns, item.text, log_level_from_mav_severity(item.severity)), t_ns)
 
     def _on_fix(self, fix: codec.Fix) -> None:
         if self.t0_boot_s is None or self.origin is None:
@@ -281,7 +278,7 @@ class AutoMissionRunner(RunLoop):
         t_ns = self._accept_fix(fix, timed)
         self._emit_fix(fix, t_ns, self.profile.gps.sigma_m)
         if t >= self.next_step_t - 1e-9 and t >= 0.0:
-            self.emit(AUTO_STEP, {"t_s": t, "mission_seq": self.current_seq}, t_ns)
+            self.emit(AutoStep(t, self.current_seq), t_ns)
             step = self.profile.decision_step_s
             while self.next_step_t <= t + 1e-9:
                 self.next_step_t += step
@@ -294,7 +291,7 @@ class AutoMissionRunner(RunLoop):
             t = self.mission_time(t_ns / 1e9)
             if self.t0_boot_s is not None and seq not in self.reached:
                 self.reached.append(seq)
-            self.log.write(MISSION_REACHED, {"t_s": t, "seq": seq}, t_ns)
+            self.emit(MissionItemReached(t, seq), t_ns)
             self.event("mission_item_reached", f"mission item {seq} reached", seq=seq)
         elif kind == "MISSION_CURRENT":
             seq = int(msg.seq)

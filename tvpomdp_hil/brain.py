@@ -1,14 +1,17 @@
-"""The pure mission logic: fix in, decision record out — evidence, estimator, belief, planner, scoring.
+"""The pure mission logic: fix in, records out — evidence, estimator, belief, planner, scoring.
 
 :class:`MissionBrain` is driven by fixes in vehicle time (mission time: ``t = 0`` at arming). Each
 accepted fix (:meth:`MissionBrain.on_fix` → :class:`FixOutcome`) feeds the course evidence and the
-track filter and advances the mission scorer on the estimate; at each decision step
-(:meth:`MissionBrain.decide` → :class:`DecisionRecord`) the step's evidence updates ``T̂``, the belief
-is predicted with the last action and updated with the recent fixes, and the planner chooses the
-next action. Both records are frozen: they flow one way, to whoever logs or scores them. It opens
-nothing and reads no clock (the wall-clock latency of a decision is measured by its caller:
-:class:`~tvpomdp_hil.controller.MissionController` on a vehicle, :mod:`tvpomdp_hil.simulate` on the
-pure model).
+track filter and advances the mission scorer on the estimate; its outcome carries the filtered
+position as a :class:`~tvpomdp_hil.records.TrackPoint`. At each decision step
+(:meth:`MissionBrain.decide` → :class:`DecisionStep`) the step's evidence updates ``T̂``, the belief is
+predicted with the last action and updated with the recent fixes, and the planner chooses the next
+action; the step's records (:class:`~tvpomdp_hil.records.EstimateRecord`,
+:class:`~tvpomdp_hil.records.BeliefRecord`, :class:`~tvpomdp_hil.records.DecisionRecord`) are made
+here, frozen, and flow one way, to whoever logs or scores them. It opens nothing and reads no clock
+(the wall-clock latency of a decision is measured by its caller, which stamps it on the decision
+record: :class:`~tvpomdp_hil.controller.MissionController` on a vehicle; :mod:`tvpomdp_hil.simulate`
+on the pure model leaves it None).
 """
 
 from __future__ import annotations
@@ -28,12 +31,21 @@ from .model import TransitionModel
 from .planning import ESTIMATOR_FOR, make_planner, reference_bearing
 from .profiles import VehicleProfile
 from .progress import MissionScorer
+from .records import (
+    BeliefRecord,
+    DecisionRecord,
+    EstimateRecord,
+    EvidenceRecord,
+    TrackPoint,
+    enu_course_to_compass,
+)
 
 __all__ = [
     "ESTIMATOR_FOR_PLANNER",
     "GOAL_CONFIDENCE_Z",
     "BrainSettings",
     "DecisionRecord",
+    "DecisionStep",
     "FixOutcome",
     "MissionBrain",
     "build_estimator",
@@ -51,11 +63,6 @@ USV and 88 of 120 rover missions ended with the true position outside the goal r
 
 #: which estimator each planner is paired with (the paper's pairing)
 ESTIMATOR_FOR_PLANNER = ESTIMATOR_FOR
-
-
-def enu_course_to_compass(course_rad: float) -> float:
-    """ENU course (counter-clockwise from east) → compass heading (clockwise from north) in [0, 2π)."""
-    return (math.pi / 2.0 - course_rad) % (2.0 * math.pi)
 
 
 def build_estimator(name: str, profile: VehicleProfile, prior_T: float, params: dict[str, Any] | None = None) -> Any:
@@ -85,30 +92,24 @@ class BrainSettings:
         return self.estimator or ESTIMATOR_FOR_PLANNER.get(self.planner, "mpse")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class FixOutcome:
+    """What one fix did: accepted or not (with the reason), whether a decision is due, and the
+    filtered position after it (``track``; None when rejected)."""
+
     accepted: bool
     reason: str = ""
     decision_due: bool = False
+    track: TrackPoint | None = None
 
 
-@dataclass(frozen=True)
-class DecisionRecord:
-    """What one decision step produced (everything the log and the metrics need)."""
+@dataclass(frozen=True, slots=True)
+class DecisionStep:
+    """The records of one decision step: ``T̂`` with its evidence, the belief, and the decision."""
 
-    t_s: float
-    T_hat: float
-    evidence: dict[str, Any]
-    action_index: int
-    action_label: str
-    course_rad: float
-    speed_mps: float
-    heading_rad: float
-    value: float
-    reference_bearing_rad: float
-    belief: dict[str, Any]
-    planner_info: dict[str, Any]
-    next_waypoint: int
+    estimate: EstimateRecord
+    belief: BeliefRecord
+    decision: DecisionRecord
 
 
 class MissionBrain:
@@ -161,7 +162,7 @@ class MissionBrain:
             # decision k falls at k·step of mission time (the disturbance periods of a simulator, and
             # the natural clock of a real one, start at arming), at the first fix at or past it
             self.next_decision_t = 0.0
-        return FixOutcome(True, "", t_s >= self.next_decision_t - 1e-9)
+        return FixOutcome(True, "", t_s >= self.next_decision_t - 1e-9, TrackPoint(t_s, pos[0], pos[1]))
 
     def _target_margin_m(self, track: Any) -> float:
         """``GOAL_CONFIDENCE_Z`` σ of the track's distance to the next waypoint (m), at most half the
@@ -208,21 +209,21 @@ class MissionBrain:
         pts = np.array([[e + v[0] * (t_s - t), n + v[1] * (t_s - t)] for t, e, n in self._recent])
         return pts.mean(axis=0), self.profile.gps.sigma_m / math.sqrt(len(pts))
 
-    def decide(self, t_s: float) -> DecisionRecord:
+    def decide(self, t_s: float) -> DecisionStep:
         """Close the step that ends at ``t_s``, update ``T̂`` and the belief, and choose the next action."""
-        ev_info: dict[str, Any] = {"usable": False, "reason": "first step"}
+        evidence = EvidenceRecord(False, "first step")
         if self.evidence.step_open:
             se = self.evidence.finish_step(t_s)
-            ev_info = {
-                "step_start_s": se.t_s,
-                "likelihood": [float(x) for x in se.likelihood],
-                "z": float(se.z),
-                "residual_deg": math.degrees(se.residual_rad) if math.isfinite(se.residual_rad) else None,
-                "sigma_deg": math.degrees(se.sigma_rad) if math.isfinite(se.sigma_rad) else None,
-                "n_fixes": int(se.n_fixes),
-                "usable": bool(se.usable),
-                "reason": se.reason,
-            }
+            evidence = EvidenceRecord(
+                usable=bool(se.usable),
+                reason=se.reason,
+                step_start_s=se.t_s,
+                likelihood=(float(se.likelihood[0]), float(se.likelihood[1])),
+                z=float(se.z),
+                residual_deg=math.degrees(se.residual_rad) if math.isfinite(se.residual_rad) else None,
+                sigma_deg=math.degrees(se.sigma_rad) if math.isfinite(se.sigma_rad) else None,
+                n_fixes=int(se.n_fixes),
+            )
             if se.usable:
                 p = self.estimator.update(se.t_s, se.likelihood, se.z)
                 self.T_hat = float(np.clip(p[0], 0.0, 1.0))
@@ -251,20 +252,20 @@ class MissionBrain:
         while nd <= t_s + 1e-9:
             nd += step
         self.next_decision_t = nd
-        return DecisionRecord(
-            t_s=t_s,
-            T_hat=self.T_hat,
-            evidence=ev_info,
-            action_index=decision.action_index,
-            action_label=self.profile.actions[decision.action_index].label,
-            course_rad=decision.course_rad,
-            speed_mps=decision.speed_mps,
-            heading_rad=enu_course_to_compass(decision.course_rad),
-            value=float(decision.value),
-            reference_bearing_rad=decision.reference_bearing_rad,
-            belief=self.belief.summary(),
-            planner_info=dict(decision.info),
-            next_waypoint=progress.next_index,
+        s = self.settings
+        return DecisionStep(
+            EstimateRecord(t_s, self.T_hat, s.estimator_name, evidence),
+            BeliefRecord(t_s, **self.belief.summary()),
+            DecisionRecord(
+                t_s=t_s,
+                T_hat=self.T_hat,
+                action_index=decision.action_index,
+                action_label=self.profile.actions[decision.action_index].label,
+                course_rad=decision.course_rad,
+                speed_mps=decision.speed_mps,
+                value=float(decision.value),
+                next_waypoint=progress.next_index,
+                planner=s.planner,
+                planner_info=dict(decision.info),
+            ),
         )
-
-

@@ -6,7 +6,9 @@ Two layers:
   belief, planner, mission scoring — driven by fixes in vehicle time.
 - :class:`MissionController` drives a brain from a :class:`~tvpomdp_hil.mav.vehicle.Vehicle`: waits
   for the vehicle, home and GPS, enters GUIDED (ArduPilot) / OFFBOARD (PX4), arms, runs the mission
-  on vehicle time, logs every record to MCAP and stops cleanly (no more setpoints, HOLD, log closed).
+  on vehicle time, hands every record (:mod:`tvpomdp_hil.records`, made once: the fix and setpoint
+  records here, the track and decision-step records by the brain) to the log, the metrics and the
+  sinks, and stops cleanly (no more setpoints, HOLD, log closed).
 
 Time. The mission clock starts when the vehicle reports armed: ``t = 0`` there, in seconds of the
 vehicle's own boot clock (in lockstep the simulation clock). A fix is timed by GPS_RAW_INT
@@ -32,6 +34,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 from .brain import (  # noqa: F401  (re-exported: the brain's names were defined here before)
@@ -39,6 +42,7 @@ from .brain import (  # noqa: F401  (re-exported: the brain's names were defined
     GOAL_CONFIDENCE_Z,
     BrainSettings,
     DecisionRecord,
+    DecisionStep,
     FixOutcome,
     MissionBrain,
     build_estimator,
@@ -49,12 +53,13 @@ from .geodesy import GeoOrigin
 from .mav import codec
 from .mav.dialect import mavlink
 from .mav.vehicle import EventKind, Setpoint, Vehicle
-from .mcaplog import topics
-from .mcaplog.schemas import location_fix, log_entry, log_level_from_mav_severity
+from .mcaplog.schemas import log_level_from_mav_severity
+from .mcaplog.topics import TRUTH_DEVIATION  # noqa: F401  (re-exported: defined here before)
 from .mcaplog.writer import LogWriter
-from .metrics import TRACK, RunMetrics, mission_to_metadata
+from .metrics import RunMetrics, mission_to_metadata
 from .missions import Mission
-from .runloop import RunLoop, RunResult  # noqa: F401  (RunResult re-exported)
+from .records import SetpointRecord, StatusText, TruthDeviation, TruthPosition, TruthT
+from .runloop import RunLoop, RunResult, Sink  # noqa: F401  (RunResult re-exported)
 
 GPS_LOSS_S = 3.0
 """With no usable fix for this long (s of vehicle time) while commanding, the controller commands
@@ -66,8 +71,6 @@ END_REASON_PRIORITY = (EventKind.VEHICLE_REBOOTED, EventKind.PILOT_TOOK_OVER, Ev
 """When several events end the mission in one pass, the end reason is the first kind here (a reboot
 also shows as a disarm and a mode change)."""
 
-TRUTH_DEVIATION = "/truth/deviation"
-"""The SITL's per-period course deviation (TRUE_DEV, deg), for evaluation."""
 TRUE_DEV_NAME = "TRUE_DEV"
 
 # ====================================================================================== I/O loop
@@ -96,7 +99,7 @@ class MissionController(RunLoop):
         wait_timeout_s: float = 60.0,
         arm_timeout_s: float = 60.0,
         log_path: str | None = None,
-        sinks: Sequence[Callable[[str, dict[str, Any], int], None]] = (),
+        sinks: Sequence[Sink] = (),
     ) -> None:
         super().__init__(
             vehicle, log, RunMetrics(brain.mission, brain.profile.reward), duration_s=duration_s,
@@ -263,20 +266,17 @@ class MissionController(RunLoop):
             self._on_fix(item, arrival_ns)
         elif isinstance(item, codec.SimState) and self.truth and self.origin is not None:
             t_ns = self._now_ns()
-            self.emit(topics.TRUTH_POSITION, location_fix(t_ns, item.lat_deg, item.lon_deg, 0.0, frame_id="truth"),
-                      t_ns)
+            self.emit(TruthPosition(t_ns, item.lat_deg, item.lon_deg), t_ns)
         elif isinstance(item, codec.NamedValue) and self.truth:
             t_ns = self._now_ns()
             if item.name == codec.TRUE_T_NAME:
-                self.emit(topics.TRUTH_T, {"t_s": self.mission_time(t_ns / 1e9), "T": item.value}, t_ns)
+                self.emit(TruthT(self.mission_time(t_ns / 1e9), item.value), t_ns)
                 self.brain.on_truth(self.mission_time(t_ns / 1e9), item.value)
             elif item.name == TRUE_DEV_NAME:
-                self.publish(TRUTH_DEVIATION, {"t_s": self.mission_time(t_ns / 1e9), "deviation_deg": item.value},
-                               t_ns)
+                self.emit(TruthDeviation(self.mission_time(t_ns / 1e9), item.value), t_ns)
         elif isinstance(item, codec.StatusText):
             t_ns = self._now_ns()
-            self.publish(topics.STATUSTEXT, log_entry(t_ns, item.text, level=log_level_from_mav_severity(item.severity),
-                                                        name="autopilot"), t_ns)
+            self.emit(StatusText(t_ns, item.text, log_level_from_mav_severity(item.severity)), t_ns)
         return ""
 
     def _on_fix(self, fix: codec.Fix, arrival_ns: int) -> None:
@@ -300,8 +300,8 @@ class MissionController(RunLoop):
             if self._mission_setpoint is not None:
                 self.vehicle.send_setpoint(self._mission_setpoint)
         self._emit_fix(fix, t_ns, self.brain.profile.gps.sigma_m)
-        if self.brain.position is not None:
-            self.emit(TRACK, {"t_s": t, "east_m": self.brain.position[0], "north_m": self.brain.position[1]}, t_ns)
+        if out.track is not None:
+            self.emit(out.track, t_ns)
         if out.decision_due and t >= 0.0:
             self._decide(t, t_ns, arrival_ns)
 
@@ -321,22 +321,15 @@ class MissionController(RunLoop):
                    "until fixes return", level=3, silence_s=(now_ns - since_ns) / 1e9)
 
     def _decide(self, t: float, t_ns: int, arrival_ns: int) -> None:
-        rec = self.brain.decide(t)
-        sp = Setpoint(rec.heading_rad, rec.speed_mps)
+        step = self.brain.decide(t)
+        sp = Setpoint(step.decision.heading_rad, step.decision.speed_mps)
         self._mission_setpoint = sp
         sent = self.vehicle.send_setpoint(sp)
-        latency_ms = (self.wall_ns() - arrival_ns) / 1e6
-        self.publish(topics.ESTIMATE, {"t_s": t, "T_hat": rec.T_hat, "estimator": self.brain.settings.estimator_name,
-                                         **rec.evidence}, t_ns)
-        self.publish(topics.BELIEF, {"t_s": t, **rec.belief}, t_ns)
-        self.emit(topics.DECISION, {
-            "t_s": t, "action": rec.action_index, "label": rec.action_label, "value": rec.value,
-            "latency_ms": latency_ms, "planner": self.brain.settings.planner, "T_hat": rec.T_hat,
-            "next_waypoint": rec.next_waypoint, "course_rad": rec.course_rad, "speed_mps": rec.speed_mps,
-            "info": rec.planner_info,
-        }, t_ns)
-        self.publish(topics.SETPOINT, {"t_s": t, "heading_rad": sp.heading_rad, "speed_mps": sp.speed_mps,
-                                         "sent": sent}, t_ns)
+        decision = replace(step.decision, latency_ms=(self.wall_ns() - arrival_ns) / 1e6)
+        self.emit(step.estimate, t_ns)
+        self.emit(step.belief, t_ns)
+        self.emit(decision, t_ns)
+        self.emit(SetpointRecord(t, sp.heading_rad, sp.speed_mps, sent), t_ns)
 
     # ------------------------------------------------------------------ stop
 

@@ -1,19 +1,21 @@
 """Live view: the run log's topics served over the Foxglove WebSocket protocol while a mission runs.
 
 :class:`LiveView` is a record sink of :class:`~tvpomdp_hil.controller.MissionController`: every
-record the controller logs (``/fix``, ``/estimate``, ``/decision``, ``/setpoint``, ``/event``,
-``/truth/...`` from a SITL, ...) is handed to it after logging, and it sends the same JSON bytes as
-the log (:func:`~tvpomdp_hil.mcaplog.writer.encode_json`), on a channel with the log's schema name
-and JSON schema (:mod:`~tvpomdp_hil.mcaplog.schemas`), so Foxglove's Map and Log panels show
+typed record the controller logs (:mod:`tvpomdp_hil.records`: ``/fix``, ``/estimate``, ``/decision``,
+``/setpoint``, ``/event``, ``/truth/...`` from a SITL, ...) is handed to it after logging, and it sends
+the record's log form (``to_log``) as the same JSON bytes as the log
+(:func:`~tvpomdp_hil.mcaplog.writer.encode_json`), on the record type's topic
+(:data:`~tvpomdp_hil.mcaplog.topics.RECORD_TOPIC`) with the log's schema name and JSON schema
+(:mod:`~tvpomdp_hil.mcaplog.schemas`), so Foxglove's Map and Log panels show
 ``foxglove.LocationFix`` and ``foxglove.Log`` live as they do in the file.
 
 The server is the ``foxglove-sdk`` package's (subprotocol ``foxglove.sdk.v1``), bound to 127.0.0.1
-only. A record is encoded only when a client is subscribed to its topic, so an idle view costs the
-loop a dictionary look-up per record.
+only. A record is serialised and encoded only when a client is subscribed to its topic, so an idle
+view costs the loop two dictionary look-ups per record.
 
 Why the SDK's typed messages (``foxglove.messages.LocationFix``, ``Log``) are not used, here or in
 the log: their schemas are protobuf (``get_schema().encoding == "protobuf"``), while the log's
-records are JSON that ``replay`` reads back as plain dicts, and ``/event`` carries ``kind`` and
+records are JSON that ``replay`` parses back into the record types, and ``/event`` carries ``kind`` and
 ``data`` beyond ``foxglove.Log``'s fields, which a typed ``Log`` would drop. Foxglove's panels key on
 the schema *name*, which the JSON channels carry.
 """
@@ -22,20 +24,19 @@ from __future__ import annotations
 
 import json
 from types import TracebackType
-from typing import Any
 
 import foxglove
 
 from .errors import ConfigError
 from .mcaplog import schemas, topics
 from .mcaplog.writer import encode_json
-from .metrics import TRACK
+from .records import Record
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
 
 #: advertised from the start, so a client sees them before the first record arrives
-LIVE_TOPICS = tuple(t for t in (*topics.ALL_TOPICS, TRACK) if t not in topics.RAW_TOPICS)
+LIVE_TOPICS = tuple(t for t in (*topics.ALL_TOPICS, topics.TRACK) if t not in topics.RAW_TOPICS)
 
 
 class LiveView:
@@ -74,12 +75,13 @@ class LiveView:
             self._channels[topic] = ch
         return ch
 
-    def __call__(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
+    def __call__(self, record: Record, t_ns: int) -> None:
         """The controller's sink: send one logged record to the clients subscribed to its topic."""
+        topic = topics.topic_of(record)
         ch = self._channel(topic)
         if not ch.base.has_sinks():
             return
-        ch.log(encode_json(data), log_time=int(t_ns))
+        ch.log(encode_json(record.to_log()), log_time=int(t_ns))
         self.sent[topic] = self.sent.get(topic, 0) + 1
 
     def close(self) -> None:

@@ -1,7 +1,8 @@
-"""Run metrics, accumulated from a stream of run events: the same code scores a live run and its log.
+"""Run metrics, accumulated from a stream of run records: the same code scores a live run and its log.
 
-The controller feeds a :class:`RunMetrics` as the mission goes; the replayer feeds a fresh one from
-the MCAP records of that run. Equal figures from both are how a postmortem knows the log is whole.
+The run loop hands each typed record (:mod:`tvpomdp_hil.records`) to :meth:`RunMetrics.on` as it logs
+it; the replayer parses the log's objects into the same record types and hands them to a fresh
+:class:`RunMetrics`. Equal figures from both are how a postmortem knows the log is whole.
 
 Figures (the paper's, plus what an operator needs):
 
@@ -33,18 +34,20 @@ from typing import Any
 import numpy as np
 
 from .geodesy import GeoOrigin
-from .mcaplog import topics
+from .mcaplog.topics import AUTO_STEP, FIX_REPEATED, TRACK  # noqa: F401  (re-exported: defined here before)
 from .missions import Mission
 from .profiles import RewardSpec
 from .progress import MissionScorer
-
-TRACK = "/track"
-"""The controller's filtered position (ENU m) after each accepted fix, ``tvpomdp.Track``."""
-FIX_REPEATED = "/fix/repeated"
-"""A GPS_RAW_INT that repeated the last accepted reading (``t_s``, ``time_usec``): dropped, counted."""
-AUTO_STEP = "/auto/step"
-"""A decision-step boundary of a run flown in the autopilot's AUTO mode (no decision of ours):
-scored like a decision step (cost, step count) without an estimate (:mod:`tvpomdp_hil.automission`)."""
+from .records import (
+    AutoStep,
+    DecisionRecord,
+    GpsFix,
+    RejectedFix,
+    RepeatedFix,
+    TrackPoint,
+    TruthPosition,
+    TruthT,
+)
 
 
 @dataclass
@@ -115,25 +118,38 @@ class RunMetrics:
         if self.estimate_position is not None:
             self.estimate_scorer.step(*self.estimate_position)
 
-    def on_record(self, topic: str, data: Any, t_ns: int) -> None:
-        """Feed one log record (the live loop and the replayer both call this, in log order)."""
-        if topic == topics.FIX:
-            self.on_fix(t_ns / 1e9, True)
-        elif topic == TRACK:
-            self.on_track(data["t_s"], data["east_m"], data["north_m"])
-        elif topic == topics.FIX_REJECTED:
-            self.on_fix(data.get("t_s", 0.0), False)
-        elif topic == FIX_REPEATED:
-            self.fixes_repeated += 1
-        elif topic == topics.TRUTH_T:
-            self.on_truth_T(data["t_s"], float(data["T"]))
-        elif topic == topics.TRUTH_POSITION and self.origin is not None:
-            e, n, _ = self.origin.to_enu(data["latitude"], data["longitude"])
-            self.on_truth_position(t_ns / 1e9, e, n)
-        elif topic == topics.DECISION:
-            self.on_decision(data["t_s"], float(data["T_hat"]), data.get("latency_ms"))
-        elif topic == AUTO_STEP:
-            self.on_step(data["t_s"])
+    def on(self, record: Any) -> None:
+        """Score one run record (the live loop and the replayer both call this, in log order); a record
+        type the metrics do not score (events, setpoints, ...) is ignored."""
+        handler = _HANDLERS.get(type(record))
+        if handler is not None:
+            handler(self, record)
+
+    def _on_gps_fix(self, rec: GpsFix) -> None:
+        self.on_fix(rec.t_ns / 1e9, True)
+
+    def _on_rejected_fix(self, rec: RejectedFix) -> None:
+        self.on_fix(rec.t_s, False)
+
+    def _on_repeated_fix(self, rec: RepeatedFix) -> None:
+        self.fixes_repeated += 1
+
+    def _on_track_point(self, rec: TrackPoint) -> None:
+        self.on_track(rec.t_s, rec.east_m, rec.north_m)
+
+    def _on_truth_T(self, rec: TruthT) -> None:
+        self.on_truth_T(rec.t_s, rec.T)
+
+    def _on_truth_position(self, rec: TruthPosition) -> None:
+        if self.origin is not None:
+            e, n, _ = self.origin.to_enu(rec.lat_deg, rec.lon_deg)
+            self.on_truth_position(rec.t_ns / 1e9, e, n)
+
+    def _on_decision(self, rec: DecisionRecord) -> None:
+        self.on_decision(rec.t_s, rec.T_hat, rec.latency_ms)
+
+    def _on_auto_step(self, rec: AutoStep) -> None:
+        self.on_step(rec.t_s)
 
     def on_track(self, t_s: float, east_m: float, north_m: float) -> None:
         """The controller's filtered position after an accepted fix: advances the estimate-based score."""
@@ -183,6 +199,14 @@ class RunMetrics:
             "duration_s": (self.end_s - self.start_s) if self.start_s is not None and self.end_s is not None else 0.0,
             "truncated": self.truncated,
         }
+
+
+_HANDLERS: dict[type, Any] = {
+    GpsFix: RunMetrics._on_gps_fix, RejectedFix: RunMetrics._on_rejected_fix, RepeatedFix: RunMetrics._on_repeated_fix,
+    TrackPoint: RunMetrics._on_track_point, TruthT: RunMetrics._on_truth_T, TruthPosition: RunMetrics._on_truth_position,
+    DecisionRecord: RunMetrics._on_decision, AutoStep: RunMetrics._on_auto_step,
+}
+"""The record types the metrics score, and how."""
 
 
 def mission_to_metadata(mission: Mission) -> dict[str, Any]:

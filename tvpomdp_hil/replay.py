@@ -2,9 +2,11 @@
 
 The log carries everything (see :mod:`tvpomdp_hil.session`): the profile's TOML text, the mission,
 the origin, and per decision step the evidence the estimator saw (``/estimate``: likelihood pair,
-score ``z``, usable or not). :func:`replay_log` feeds the records, in file order, to the same
-:class:`~tvpomdp_hil.metrics.RunMetrics` the live loop used, so a complete log reproduces the run's
-figures exactly; a truncated log (a killed run) gives the figures of what it holds and says so.
+score ``z``, usable or not). :func:`replay_log` parses each logged object once into its record type
+(:func:`log_records`: the type's ``from_log``, :mod:`tvpomdp_hil.records`) and feeds the records, in
+file order, to the same :class:`~tvpomdp_hil.metrics.RunMetrics` the live loop fed the same types, so
+a complete log reproduces the run's figures exactly; a truncated log (a killed run) gives the
+figures of what it holds and says so.
 Offline re-estimation runs any estimator on the logged evidence and scores it against the logged
 ground truth ``T_t`` at the same decision times.
 """
@@ -14,26 +16,41 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .controller import build_estimator
+from .brain import build_estimator
 from .errors import ConfigError, LogError
 from .geodesy import GeoOrigin
 from .mcaplog import topics
-from .mcaplog.reader import LogReader, decode_metadata_value
-from .metrics import AUTO_STEP, FIX_REPEATED, TRACK, RunMetrics, mission_from_metadata
+from .mcaplog.reader import LogReader, LogRecord, decode_metadata_value
+from .metrics import RunMetrics, mission_from_metadata
 from .missions import Mission
 from .profiles import VehicleProfile, profile_from_dict
+from .records import DecisionRecord, EstimateRecord, Record, RecordError, TrackPoint, TruthPosition
 
 REPLAY_TOPICS = [
-    topics.FIX, topics.FIX_REJECTED, topics.TRUTH_POSITION, topics.TRUTH_T, topics.ESTIMATE, topics.DECISION, TRACK,
-    FIX_REPEATED,
-    AUTO_STEP,
+    topics.FIX, topics.FIX_REJECTED, topics.TRUTH_POSITION, topics.TRUTH_T, topics.ESTIMATE, topics.DECISION,
+    topics.TRACK, topics.FIX_REPEATED, topics.AUTO_STEP,
 ]
+
+
+def log_records(logged: list[LogRecord], source: str) -> Iterator[Record]:
+    """Each logged JSON object of a record topic, in order, parsed once into its record type; other
+    topics are skipped. An object its type cannot parse is a :class:`LogError` naming
+    the log, the topic and the message's index."""
+    for i, rec in enumerate(logged):
+        rtype = topics.RECORD_TYPE.get(rec.topic)
+        if rtype is None:
+            continue
+        try:
+            yield rtype.from_log(rec.data)
+        except (RecordError, TypeError, ValueError, KeyError) as exc:
+            raise LogError(f"{source}: {rec.topic} message {i} is not a {rtype.__name__}: {exc}") from exc
 
 
 @dataclass
@@ -100,17 +117,17 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
     offline_err: dict[str, list[float]] = {name: [] for name in offline}
     series = ReplaySeries(reestimated={name: [] for name in offline})
     usable = False
-    for rec in records:
-        metrics.on_record(rec.topic, rec.data, rec.log_time_ns)
-        d = rec.data
-        if rec.topic == topics.ESTIMATE:
-            usable = bool(d.get("usable"))
-        if rec.topic == topics.ESTIMATE and usable:
-            for name, est in offline.items():
-                offline_T[name] = float(est.update(float(d["step_start_s"]), np.asarray(d["likelihood"]), float(d["z"]))[0])
-        elif rec.topic == topics.DECISION:
-            series.t.append(float(d["t_s"]))
-            series.T_hat.append(float(d["T_hat"]))
+    for record in log_records(records, source):
+        metrics.on(record)
+        if isinstance(record, EstimateRecord):
+            ev = record.evidence
+            usable = ev.usable
+            if usable and ev.step_start_s is not None and ev.likelihood is not None and ev.z is not None:
+                for name, est in offline.items():
+                    offline_T[name] = float(est.update(ev.step_start_s, np.asarray(ev.likelihood), ev.z)[0])
+        elif isinstance(record, DecisionRecord):
+            series.t.append(record.t_s)
+            series.T_hat.append(record.T_hat)
             series.T_true.append(metrics.truth_T)
             series.updated.append(usable)
             usable = False
@@ -118,10 +135,10 @@ def replay_log(path: str | Path, *, estimators: list[str] | None = None) -> tupl
                 series.reestimated[name].append(offline_T[name])
                 if metrics.truth_T is not None:
                     offline_err[name].append(abs(offline_T[name] - metrics.truth_T))
-        elif rec.topic == topics.TRUTH_POSITION and metrics.truth_position is not None:
+        elif isinstance(record, TruthPosition) and metrics.truth_position is not None:
             series.truth_xy.append(metrics.truth_position)
-        elif rec.topic == TRACK:
-            series.track_xy.append((float(d["east_m"]), float(d["north_m"])))
+        elif isinstance(record, TrackPoint):
+            series.track_xy.append((record.east_m, record.north_m))
     progress = metrics.scorer.progress
     series.reached, series.missed = list(progress.reached), list(progress.missed)
     series.delta_max, series.step_dt_s = profile.planner.delta_max, profile.decision_step_s

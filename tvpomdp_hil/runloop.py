@@ -3,8 +3,9 @@
 :class:`RunLoop` is the shared base of :class:`~tvpomdp_hil.controller.MissionController` (our
 planner steers) and :class:`~tvpomdp_hil.automission.AutoMissionRunner` (the autopilot's AUTO
 steers): the vehicle clock in ns (:meth:`RunLoop._now_ns`, never backwards), mission time from the
-arming ACK, records that are logged and scored (:meth:`RunLoop.emit`) or only logged
-(:meth:`RunLoop.publish`, :meth:`RunLoop.event`) and handed to the extra sinks, the raw MAVLink tap,
+arming ACK, the run's typed records (:mod:`tvpomdp_hil.records`), each handed once to
+:meth:`RunLoop.emit`, which serialises it to its topic's JSON for the log, scores it and passes it to
+the extra sinks (the live view), the raw MAVLink tap,
 the fix rules both apply (:meth:`RunLoop._judge_fix`: a repeat is logged on ``/fix/repeated`` and
 counted, a fix without a 3D fix, with bad coordinates or no usable time is logged on
 ``/fix/rejected`` with its reason; :class:`~tvpomdp_hil.mav.fixclock.FixClock` times it), and the
@@ -26,14 +27,15 @@ from .interrupts import critical
 from .mav import codec
 from .mav.fixclock import FixClock, FixVerdict, TimedFix
 from .mav.vehicle import Vehicle
-from .mcaplog import topics
-from .mcaplog.schemas import location_fix, log_entry
+from .mcaplog.topics import RECORD_TOPIC
 from .mcaplog.writer import LogWriter
-from .metrics import FIX_REPEATED, RunMetrics
+from .metrics import RunMetrics
+from .records import Event, GpsFix, Record, RejectedFix, RepeatedFix
 
-__all__ = ["RunLoop", "RunResult"]
+__all__ = ["RunLoop", "RunResult", "Sink"]
 
-Sink = Callable[[str, dict[str, Any], int], None]
+Sink = Callable[[Record, int], None]
+"""An extra consumer of the run's records, ``sink(record, log_time_ns)`` (e.g. the live view)."""
 
 
 @dataclass
@@ -92,26 +94,20 @@ class RunLoop:
     def mission_time(self, boot_s: float) -> float:
         return boot_s - (self.t0_boot_s or 0.0)
 
-    def emit(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Log one record and score it: the replayer feeds the same records to the same metrics.
+    def emit(self, record: Record, t_ns: int) -> None:
+        """Log one record on its topic (serialised here, at the writer), score it, hand it to the sinks;
+        the replayer parses the log back into the same records and scores them with the same metrics.
 
         One critical section, so a Ctrl-C cannot log a record without scoring it (or the reverse).
         """
+        topic = RECORD_TOPIC[type(record)]
+        data = record.to_log()
         with critical:
             self.log.write(topic, data, t_ns)
-            self.metrics.on_record(topic, data, t_ns)
-        self._to_sinks(topic, data, t_ns)
-
-    def publish(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Log one record the metrics do not score, and hand it to the sinks."""
-        self.log.write(topic, data, t_ns)
-        self._to_sinks(topic, data, t_ns)
-
-    def _to_sinks(self, topic: str, data: dict[str, Any], t_ns: int) -> None:
-        """Hand a logged record to the extra sinks (the live view); a failing sink never stops the loop."""
+            self.metrics.on(record)
         for sink in self.sinks:
             try:
-                sink(topic, data, t_ns)
+                sink(record, t_ns)
             except Exception:  # noqa: BLE001 - a viewer's fault must not cost the mission
                 self.sink_errors += 1
 
@@ -120,9 +116,7 @@ class RunLoop:
 
     def event(self, kind: str, message: str, level: int = 2, **data: Any) -> None:
         t_ns = self._now_ns()
-        record = log_entry(t_ns, message, level=level, kind=kind, data=data or None)
-        self.log.write(topics.EVENT, record, t_ns)
-        self._to_sinks(topics.EVENT, record, t_ns)
+        self.emit(Event(t_ns, message, level, kind, data or None), t_ns)
 
     # ------------------------------------------------------------------ fixes
 
@@ -133,7 +127,7 @@ class RunLoop:
         boot_s = timed.t_s
         t = self.mission_time(boot_s) if math.isfinite(boot_s) else self.mission_time(self._now_ns() / 1e9)
         if timed.verdict is FixVerdict.REPEAT:
-            self.emit(FIX_REPEATED, {"t_s": t, "time_usec": fix.time_usec}, self._now_ns())
+            self.emit(RepeatedFix(t, fix.time_usec), self._now_ns())
             return None
         reason = timed.reason
         if fix.fix_type < 3:
@@ -156,14 +150,12 @@ class RunLoop:
     def _emit_fix(self, fix: codec.Fix, t_ns: int, sigma_m: float) -> None:
         """Log and score an accepted fix on ``/fix`` (σ: the receiver's ``h_acc`` or ``sigma_m``)."""
         sigma = fix.h_acc_m if fix.h_acc_m else sigma_m
-        self.emit(topics.FIX, location_fix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, h_sigma_m=sigma), t_ns)
+        self.emit(GpsFix(t_ns, fix.lat_deg, fix.lon_deg, fix.alt_m, sigma), t_ns)
 
     def _log_rejected(self, fix: codec.Fix, t: float, reason: str) -> None:
-        self.emit(topics.FIX_REJECTED, {
-            "t_s": t, "reason": reason, "fix_type": fix.fix_type, "time_usec": fix.time_usec,
-            "latitude": fix.lat_deg if math.isfinite(fix.lat_deg) else None,
-            "longitude": fix.lon_deg if math.isfinite(fix.lon_deg) else None,
-        }, self._now_ns())
+        self.emit(RejectedFix(t, reason, fix.fix_type, fix.time_usec,
+                              fix.lat_deg if math.isfinite(fix.lat_deg) else None,
+                              fix.lon_deg if math.isfinite(fix.lon_deg) else None), self._now_ns())
 
     # ------------------------------------------------------------------ the run
 

@@ -46,8 +46,9 @@ class RunOptions:
     mission_file: str | None = None
     wait_timeout_s: float = 60.0
     extra_metadata: dict[str, Any] = field(default_factory=dict)
-    #: extra record sinks ``sink(topic, data, t_ns)``, e.g. the live view (:class:`~tvpomdp_hil.live.LiveView`)
-    sinks: tuple[Callable[[str, dict[str, Any], int], None], ...] = ()
+    #: extra record sinks ``sink(record, t_ns)`` (:mod:`tvpomdp_hil.records`), e.g. the live view
+    #: (:class:`~tvpomdp_hil.live.LiveView`)
+    sinks: tuple[Callable[[Any, int], None], ...] = ()
 
 
 def default_log_path(vehicle: str, scenario: str, planner: str, seed: int, directory: Path = DEFAULT_LOG_DIR) -> Path:

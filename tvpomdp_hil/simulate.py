@@ -158,7 +158,7 @@ def simulate(
         fix = pos + noise_rng.normal(0.0, sigma, 2)
         out = brain.on_fix(t, float(fix[0]), float(fix[1]))
         if out.accepted and out.decision_due:
-            rec = brain.decide(t)
+            rec = brain.decide(t).decision
             errors.append(abs(rec.T_hat - T_true))
             steps.append(SimStep(t, T_true, rec.T_hat, rec.action_index, rec.course_rad, rec.speed_mps,
                                  float(pos[0]), float(pos[1]), rec.next_waypoint))

@@ -6,13 +6,30 @@ Those two schemas are written here from Foxglove's documented field lists. Every
 own ``tvpomdp.*`` schemas: they name the fields the loop is expected to write and allow extra ones,
 so the loop can add detail without a schema change.
 
-Helpers build messages in the right shape: :func:`stamp`, :func:`location_fix`, :func:`log_entry`.
+Helpers build messages in the right shape: :func:`stamp`, :func:`location_fix`, :func:`log_entry` (defined
+with the records that serialise to them, :mod:`tvpomdp_hil.records`), :func:`location_fix_from`.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
+
+# the message shapes are built where the records serialise to them (tvpomdp_hil.records); re-exported here
+from tvpomdp_hil.records import (  # noqa: F401
+    COVARIANCE_APPROXIMATED,
+    COVARIANCE_DIAGONAL_KNOWN,
+    COVARIANCE_KNOWN,
+    COVARIANCE_UNKNOWN,
+    LOG_DEBUG,
+    LOG_ERROR,
+    LOG_FATAL,
+    LOG_INFO,
+    LOG_UNKNOWN,
+    LOG_WARNING,
+    location_fix,
+    log_entry,
+    stamp,
+)
 
 # --------------------------------------------------------------------------- shared pieces
 _TIME = {
@@ -27,14 +44,6 @@ _TIME = {
 }
 _NUMBER_OR_NULL = {"type": ["number", "null"]}
 
-# Foxglove LocationFix.position_covariance_type
-COVARIANCE_UNKNOWN = 0
-COVARIANCE_APPROXIMATED = 1
-COVARIANCE_DIAGONAL_KNOWN = 2
-COVARIANCE_KNOWN = 3
-
-# Foxglove Log.level
-LOG_UNKNOWN, LOG_DEBUG, LOG_INFO, LOG_WARNING, LOG_ERROR, LOG_FATAL = range(6)
 
 LOCATION_FIX = {
     "title": "foxglove.LocationFix",
@@ -189,41 +198,6 @@ TOPIC_SCHEMA: dict[str, str] = {
 
 
 # --------------------------------------------------------------------------- message helpers
-def stamp(t_ns: int) -> dict[str, int]:
-    """Foxglove time object from integer nanoseconds."""
-    t_ns = int(t_ns)
-    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
-
-
-def location_fix(
-    t_ns: int,
-    lat_deg: float,
-    lon_deg: float,
-    alt_m: float,
-    *,
-    h_sigma_m: float | None = None,
-    v_sigma_m: float | None = None,
-    frame_id: str = "gps",
-) -> dict[str, Any]:
-    """A ``foxglove.LocationFix`` message; diagonal covariance when 1-σ accuracies are known."""
-    cov = [0.0] * 9
-    cov_type = COVARIANCE_UNKNOWN
-    if h_sigma_m is not None and math.isfinite(h_sigma_m):
-        cov[0] = cov[4] = float(h_sigma_m) ** 2
-        vs = v_sigma_m if v_sigma_m is not None and math.isfinite(v_sigma_m) else h_sigma_m
-        cov[8] = float(vs) ** 2
-        cov_type = COVARIANCE_DIAGONAL_KNOWN
-    return {
-        "timestamp": stamp(t_ns),
-        "frame_id": frame_id,
-        "latitude": float(lat_deg),
-        "longitude": float(lon_deg),
-        "altitude": float(alt_m),
-        "position_covariance": cov,
-        "position_covariance_type": cov_type,
-    }
-
-
 def location_fix_from(fix: Any, t_ns: int, *, frame_id: str = "gps") -> dict[str, Any]:
     """``foxglove.LocationFix`` from any object with ``lat_deg``, ``lon_deg``, ``alt_m`` (and optional
     ``h_acc_m``/``v_acc_m`` 1-σ accuracies), e.g. :class:`tvpomdp_hil.mav.codec.Fix`."""
@@ -242,18 +216,3 @@ def log_level_from_mav_severity(severity: int) -> int:
     if severity <= 6:
         return LOG_INFO
     return LOG_DEBUG
-
-
-def log_entry(
-    t_ns: int, message: str, *, level: int = LOG_INFO, name: str = "tvpomdp", kind: str | None = None,
-    data: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """A ``foxglove.Log`` message (with optional event ``kind``/``data``)."""
-    entry: dict[str, Any] = {
-        "timestamp": stamp(t_ns), "level": int(level), "message": str(message), "name": name, "file": "", "line": 0,
-    }
-    if kind is not None:
-        entry["kind"] = kind
-    if data:
-        entry["data"] = data
-    return entry
