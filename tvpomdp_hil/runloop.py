@@ -27,7 +27,7 @@ from .interrupts import critical
 from .mav import codec
 from .mav.fixclock import FixClock, FixVerdict, TimedFix
 from .mav.vehicle import Vehicle
-from .mcaplog.topics import RECORD_TOPIC
+from .mcaplog.topics import topic_of
 from .mcaplog.writer import LogWriter
 from .metrics import RunMetrics
 from .records import Event, GpsFix, Record, RejectedFix, RepeatedFix
@@ -100,7 +100,7 @@ class RunLoop:
 
         One critical section, so a Ctrl-C cannot log a record without scoring it (or the reverse).
         """
-        topic = RECORD_TOPIC[type(record)]
+        topic = topic_of(record)
         data = record.to_log()
         with critical:
             self.log.write(topic, data, t_ns)
