@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from sitl.cli import InprocSitl
@@ -86,6 +88,37 @@ def test_every_record_type_round_trips_through_its_log_form(record: Any) -> None
     assert back == record
     assert encode_json(back.to_log()) == encode_json(record.to_log())
     assert topics.RECORD_TYPE[topics.topic_of(record)] is type(record)
+
+
+_num = st.floats(allow_nan=False, allow_infinity=False, width=64)
+_opt = st.one_of(st.none(), _num)
+
+
+@settings(max_examples=150, derandomize=True, deadline=None)
+@given(t_ns=st.integers(0, 2**63), lat=st.floats(-90, 90), lon=st.floats(-180, 180), alt=_num,
+       sigma=st.one_of(st.none(), st.floats(1e-150, 1e150)), t=_num, e=_num, n=_num)
+def test_fix_and_track_records_round_trip_for_any_finite_values(t_ns: int, lat: float, lon: float, alt: float,
+                                                                 sigma: float | None, t: float, e: float,
+                                                                 n: float) -> None:
+    """The fix's σ is logged as σ² and read back by a square root: exact for every finite σ that squares
+    to a normal float (the log keeps σ² rounded once)."""
+    for rec in (GpsFix(t_ns, lat, lon, alt, sigma), TruthPosition(t_ns, lat, lon), TrackPoint(t, e, n),
+                RejectedFix(t, "r", 2, t_ns, lat, None), RepeatedFix(t, t_ns)):
+        assert type(rec).from_log(json.loads(encode_json(rec.to_log()))) == rec
+
+
+@settings(max_examples=150, derandomize=True, deadline=None)
+@given(t=_num, T=st.floats(0, 1), lik=st.tuples(st.floats(0, 1e300), st.floats(0, 1e300)), z=_opt, res=_opt, n=st.integers(0, 10**6),
+       usable=st.booleans(), action=st.integers(0, 100), value=_num, lat=_opt)
+def test_decision_step_records_round_trip_for_any_finite_values(t: float, T: float, lik: tuple[float, float],
+                                                                z: float | None, res: float | None, n: int,
+                                                                usable: bool, action: int, value: float,
+                                                                lat: float | None) -> None:
+    ev = EvidenceRecord(usable, "why", t, lik, z, res, res, n)
+    for rec in (EstimateRecord(t, T, "mpse", ev), DecisionRecord(t, T, action, "a", value, value, value, n, "p",
+                                                                 {"x": [value]}, lat),
+                SetpointRecord(t, value, value, usable), BeliefRecord(t, value, value, value, value, value, value, n, T)):
+        assert type(rec).from_log(json.loads(encode_json(rec.to_log()))) == rec
 
 
 def test_non_finite_values_are_logged_as_null_and_read_back_as_nan() -> None:
