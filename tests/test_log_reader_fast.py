@@ -96,3 +96,19 @@ def test_skipped_channels_are_not_counted_and_the_rest_is(tmp_path: Path) -> Non
     assert reader.report.per_topic == {topics.FIX: 20} and reader.messages_read == 20
     assert set(reader.channels) >= {topics.FIX, topics.MAVLINK_IN, topics.DECISION}  # every channel still known
     assert reader.complete and not reader.truncated
+
+
+@pytest.mark.parametrize("data", [
+    b'{"a":1,"b":[0.5,null]}', b'{"s":"\xed\xa0\x80"}', b'{"s":"\\ud800"}', b'{"x":NaN}', b"{", b"{\x00",
+    b'{"a":1} trailing', b'{"s":"\xff"}', b"\xef\xbb\xbf{}", b"[1,2]", '{"u":"é"}'.encode("utf-16-le"), b"",
+])
+def test_json_records_decode_as_json_loads_does(data: bytes) -> None:
+    from tvpomdp_hil.mcaplog.reader import _json_value
+
+    def outcome(decode):  # the value, or the error's type and text
+        try:
+            return "ok", json.dumps(decode(data))
+        except ValueError as exc:
+            return type(exc).__name__, str(exc)
+
+    assert outcome(_json_value) == outcome(json.loads)

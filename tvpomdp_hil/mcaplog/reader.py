@@ -80,6 +80,21 @@ def _check_file(path: Path) -> None:
         raise LogError(f"log {path}: not an MCAP file (bad magic {head!r})")
 
 
+_JSON_DECODE = json.JSONDecoder().decode
+
+
+def _json_value(data: bytes) -> Any:
+    """``json.loads(data)``, without its encoding detection for the records a run log holds.
+
+    ``json.loads`` of bytes guesses UTF-8/16/32 from the first bytes and decodes with
+    ``surrogatepass``; data that starts with ``{`` and no NUL after it is UTF-8 to that guess, so it is
+    decoded so here directly and parsed by a default decoder (~10 % of a replay's reading otherwise).
+    """
+    if data[:1] == b"{" and data[1:2] != b"\x00":
+        return _JSON_DECODE(data.decode("utf-8", "surrogatepass"))
+    return json.loads(data)
+
+
 class _SkippingStreamReader(StreamReader):
     """mcap's ``StreamReader`` that reads the Message records of ``skip`` channels as bytes and drops them.
 
@@ -200,7 +215,7 @@ class LogReader:
                 data: Any = message.data
                 if channel.message_encoding == "json":
                     try:
-                        data = json.loads(message.data)
+                        data = _json_value(message.data)
                     except ValueError:
                         self.report.undecodable += 1
                         continue
