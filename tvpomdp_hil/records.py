@@ -3,9 +3,9 @@
 A record flows one way: the brain (:mod:`tvpomdp_hil.brain`) or the run loop
 (:mod:`tvpomdp_hil.runloop`) makes it, and the same object is handed to the log writer, the
 metrics (:class:`~tvpomdp_hil.metrics.RunMetrics`) and the live view (:mod:`tvpomdp_hil.live`).
-Each type has its log form next to it: :meth:`to_log` is the JSON object written to the MCAP log
-(field names, order and values as the log has always held them), and :meth:`from_log` the one
-parser of that object, which the replayer uses to turn a log back into the same records. Which topic
+Each type has its log form next to it: ``to_log`` is the JSON object written to the MCAP log (the
+field names, order and values the loop wrote before these types existed: the log's bytes did not
+change), and ``from_log`` the one parser of that object, which the replayer uses to turn a log back into the same records. Which topic
 a type is logged on is said in :mod:`tvpomdp_hil.mcaplog.topics` (the edge); this module is pure.
 
 The ``foxglove.LocationFix`` and ``foxglove.Log`` shapes (:func:`location_fix`, :func:`log_entry`)
@@ -186,7 +186,7 @@ class RejectedFix:
 
     @classmethod
     def from_log(cls, data: Mapping[str, Any]) -> RejectedFix:
-        # t_s defaults to 0 as the metrics always read it: a rejected fix is counted whatever its time
+        # a missing t_s reads as 0, as the metrics read it before: a rejected fix is counted whatever its time
         return cls(float(data.get("t_s") or 0.0), str(data.get("reason", "")), data.get("fix_type"),
                    data.get("time_usec"), _opt_float(data.get("latitude")), _opt_float(data.get("longitude")))
 
