@@ -1,8 +1,10 @@
 """A SIGTERM or Ctrl-C never tears a log record: it is deferred to the end of the write.
 
-The signal is raised from inside mcap's record builder, halfway through a message record (a
-profile hook fires it on the first ``write8`` of the record), which is where an unlucky SIGTERM
-landed in a CI run: the footer then followed half a record and the whole log read as truncated.
+The signal is raised halfway through writing a message record: a profile hook fires it on entry to
+the writer's own record append (``LogWriter._append_message``, which writes every message of an
+unchunked log) or, where mcap builds the record (``add_message``), on its first ``write8``. Inside
+mcap's record builder is where an unlucky SIGTERM landed in a CI run: the footer then followed half a
+record and the whole log read as truncated.
 """
 
 from __future__ import annotations
@@ -34,10 +36,12 @@ def deferring() -> Iterator[None]:
 
 
 def _raise_sigterm_inside_next_record() -> None:
-    """Send SIGTERM to ourselves on the next ``RecordBuilder.write8`` (mid-record)."""
+    """Send SIGTERM to ourselves inside the next record's write (mid-record)."""
 
     def hook(frame, event, arg):  # noqa: ANN001 - sys.setprofile signature
-        if event == "call" and frame.f_code.co_name == "write8" and "mcap" in frame.f_code.co_filename:
+        code = frame.f_code
+        if event == "call" and ((code.co_name == "write8" and "mcap" in code.co_filename)
+                                or (code.co_name == "_append_message" and code.co_filename.endswith("writer.py"))):
             sys.setprofile(None)
             signal.raise_signal(signal.SIGTERM)
 
