@@ -4,6 +4,7 @@
     .venv/bin/python bench/profile_loop.py report RAW.txt
     .venv/bin/python bench/profile_loop.py codec [--frames 20000]
     .venv/bin/python bench/profile_loop.py speed [--scenarios usv-s2 rover-s2] [--transports process inproc]
+    PYTHONHASHSEED=0 .venv/bin/python bench/profile_loop.py sweep-run [--scenario usv-s2] [--planner mpse] [--seed 0]
 
 ``run`` records ``tvpomdp-hil demo --scenario S`` (lockstep, its own SITL process) with ``py-spy record
 --subprocesses --idle --format raw`` at 100 Hz (py-spy must be installed: ``.venv/bin/pip install
@@ -19,7 +20,10 @@ scenario in each transport (``--transport process``: the SITL in its own process
 ``inproc``: in the controller's process over in-memory pipes) and prints simulated s per wall s
 (whole command, start-up included) and per CPU s (user + system of the demo and its SITL child).
 With ``-- --transport inproc`` after ``run`` everything is one process, and the SITL's share shows
-under ``sitl (in-process)`` categories of the controller. Figures only.
+under ``sitl (in-process)`` categories of the controller. ``sweep-run`` flies one run of the
+experiment sweep in this process (``experiment.worker.run_one``: the in-process SITL, the mission, the
+replay re-check of its log) and prints its CPU time with its metrics, to compare two trees with
+``PYTHONPATH=<tree>`` (imports included, the same in both). Figures only.
 """
 
 from __future__ import annotations
@@ -260,6 +264,22 @@ def codec(frames: int) -> None:
         print(f"{'signed' if sign else 'unsigned':10s} {pack_us:14.1f} {parse_us:15.1f}")
 
 
+def sweep_run(scenario: str, planner: str, seed: int, out: Path, duration_s: float | None = None) -> None:
+    from tvpomdp_hil.experiment.spec import plan_runs, select_scenarios
+    from tvpomdp_hil.experiment.worker import run_one
+
+    entries = [s for s in select_scenarios("all", []) if s.name == scenario]
+    if not entries:
+        raise SystemExit(f"sweep-run: no paper scenario {scenario!r}")
+    spec = plan_runs(entries, [planner], [seed], out, duration_s=duration_s)[0]
+    c0 = time.process_time()
+    row = run_one(spec)
+    cpu = time.process_time() - c0
+    keys = ("status", "mae", "waypoints_reached", "cost", "fixes", "decisions", "replay_matches", "duration_s")
+    print(json.dumps({"run": spec.run_id, "cpu_s": round(cpu, 2), **{k: row.get(k) for k in keys},
+                      "load": round(os.getloadavg()[0], 2)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="verb", required=True)
@@ -275,8 +295,16 @@ def main() -> None:
     sp.add_argument("--scenarios", nargs="+", default=["usv-s2", "rover-s2"])
     sp.add_argument("--transports", nargs="+", choices=("process", "inproc"), default=["process", "inproc"])
     sp.add_argument("extra", nargs="*", help="more demo arguments (after --)")
+    sw = sub.add_parser("sweep-run")
+    sw.add_argument("--scenario", default="usv-s2")
+    sw.add_argument("--planner", default="mpse")
+    sw.add_argument("--seed", type=int, default=0)
+    sw.add_argument("--out", type=Path, default=Path("/tmp/tvpomdp-sweep-run"))
+    sw.add_argument("--duration", type=float, help="mission time limit in s (default: the scenario's)")
     args = ap.parse_args()
-    if args.verb == "run":
+    if args.verb == "sweep-run":
+        sweep_run(args.scenario, args.planner, args.seed, args.out, args.duration)
+    elif args.verb == "run":
         run(args.scenario, args.out, args.extra)
     elif args.verb == "report":
         report(args.raw)
