@@ -192,6 +192,7 @@ def mission_to_metadata(mission: Mission) -> dict[str, Any]:
         "start": mission.start.tolist(),
         "corridor_centerline": None if mission.corridor_centerline is None else mission.corridor_centerline.tolist(),
         "corridor_half_width_m": mission.corridor_half_width_m,
+        "value_to_go": mission.value_to_go,
     }
 
 
@@ -206,6 +207,7 @@ def mission_from_metadata(meta: dict[str, Any]) -> Mission:
         np.asarray(arr(meta["start"]), dtype=float),
         None if cl is None else np.asarray(cl, dtype=float),
         float(arr(meta.get("corridor_half_width_m", 0.0))),
+        str(meta.get("value_to_go", "centreline")),
     )
 
 

@@ -26,6 +26,13 @@ class Mission:
     start: np.ndarray  # (2,)
     corridor_centerline: np.ndarray | None = None  # (M, 2)
     corridor_half_width_m: float = 0.0
+    # the rover planner's distance-to-go in a corridor: "centreline" (path length along the guidance
+    # waypoints) or "geodesic" (shortest route through H_safe, planning/geodesic.py)
+    value_to_go: str = "centreline"
+
+    def __post_init__(self) -> None:
+        if self.value_to_go not in VALUE_TO_GO:
+            raise ValueError(f"value_to_go must be one of {VALUE_TO_GO}, got {self.value_to_go!r}")
 
     @property
     def goal(self) -> np.ndarray:
@@ -57,6 +64,7 @@ class Mission:
         return self.distance_to_corridor(pts) <= self.corridor_half_width_m
 
 
+VALUE_TO_GO = ("centreline", "geodesic")
 MAX_WAYPOINTS = 10000  # the cap of a built-in track; the planner walks the waypoints still ahead per layout
 
 
@@ -124,6 +132,61 @@ def corridor_mission(length_m: float, width_m: float, bend_m: float, waypoint_sp
     return Mission("corridor", wps, np.zeros(2), center, width_m / 2.0)
 
 
+def _guided_corridor(centre: np.ndarray, width_m: float, spacing_m: float, value_to_go: str) -> Mission:
+    """A corridor mission around the polyline ``centre`` from its first point to its last (the goal).
+    With the centreline value-to-go, guidance waypoints on the centreline at every vertex that turns
+    it by more than 10 degrees (a corner, not a chord of an arc) and at most ``spacing_m`` apart along
+    it in between; with the geodesic one, the
+    goal alone (the paper's rover task scores only the goal, and the scorer's in-order rule would
+    charge a route that cuts a bend for passing centreline waypoints it never needed)."""
+    if value_to_go == "geodesic":
+        return Mission("corridor", centre[-1:].copy(), centre[0].copy(), centre, width_m / 2.0, value_to_go)
+    d = np.diff(centre, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    keep = np.concatenate([[0], 1 + np.flatnonzero(np.abs(np.diff(heading)) > np.radians(10.0)), [len(centre) - 1]])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(d[:, 0], d[:, 1]))])  # arc length at each vertex
+    wps = []
+    for i, j in zip(keep[:-1], keep[1:], strict=True):
+        n = max(1, int(np.ceil((s[j] - s[i]) / spacing_m - 1e-9)))
+        at = s[i] + (s[j] - s[i]) * np.arange(1, n + 1) / n
+        wps.append(np.column_stack([np.interp(at, s, centre[:, 0]), np.interp(at, s, centre[:, 1])]))
+    return Mission("corridor", np.vstack(wps), centre[0].copy(), centre, width_m / 2.0, value_to_go)
+
+
+def zigzag_corridor_mission(
+    length_m: float, width_m: float, bend_m: float, legs: int, waypoint_spacing_m: float,
+    value_to_go: str = "centreline",
+) -> Mission:
+    """A zig-zag corridor of ``legs`` straight legs along east, ``length_m`` in all, its corners
+    alternately ``bend_m`` north of the start line and on it; waypoints as :func:`_guided_corridor`."""
+    if legs < 1:
+        raise ValueError(f"legs must be at least 1, got {legs}")
+    x = np.linspace(0.0, length_m, legs + 1)
+    y = np.where(np.arange(legs + 1) % 2 == 1, bend_m, 0.0)
+    return _guided_corridor(np.column_stack([x, y]), width_m, waypoint_spacing_m, value_to_go)
+
+
+def meander_corridor_mission(
+    length_m: float, width_m: float, legs: int, waypoint_spacing_m: float = 10.0, value_to_go: str = "centreline"
+) -> Mission:
+    """A meander corridor along east: ``legs`` semicircles of radius ``length_m / (2 legs)`` (polylines
+    of 5 degree chords), alternately north and south of the start line, ``length_m`` from start to
+    goal. The shortest route through it runs along the inner edge of every bend, so each step's
+    landing point is near an edge. Waypoints as :func:`_guided_corridor`."""
+    if legs < 1:
+        raise ValueError(f"legs must be at least 1, got {legs}")
+    r = length_m / (2.0 * legs)
+    phi = np.linspace(np.pi, 0.0, 37)
+    arcs = []
+    for k in range(legs):
+        side = 1.0 if k % 2 == 0 else -1.0
+        arc = np.column_stack([(2 * k + 1) * r + r * np.cos(phi), side * r * np.sin(phi)])
+        arcs.append(arc if k == 0 else arc[1:])
+    centre = np.vstack(arcs)
+    centre[0], centre[-1] = (0.0, 0.0), (length_m, 0.0)
+    return _guided_corridor(centre, width_m, waypoint_spacing_m, value_to_go)
+
+
 def mission_from_table(tbl: Table) -> Mission:
     kind = tbl.string("kind", choices=("track", "corridor"))
     if kind == "track":
@@ -134,13 +197,21 @@ def mission_from_table(tbl: Table) -> Mission:
             tbl.number("amplitude_m", 0.0, lo=0.0),
             tbl.number("wavelength_m", 1000.0, lo=1.0),
         )
-    tbl.reject_unknown(["kind", "length_m", "width_m", "bend_m", "waypoint_spacing_m"])
-    return corridor_mission(
-        tbl.number("length_m", lo=1.0, hi=100000.0),
-        tbl.number("width_m", lo=0.1),
-        tbl.number("bend_m", 0.0),
-        tbl.number("waypoint_spacing_m", 10.0, lo=0.5),
+    tbl.reject_unknown(
+        ["kind", "length_m", "width_m", "bend_m", "waypoint_spacing_m", "shape", "legs", "value_to_go"]
     )
+    shape = tbl.string("shape", "s-bend", choices=("s-bend", "zigzag", "meander"))
+    value_to_go = tbl.string("value_to_go", "centreline", choices=VALUE_TO_GO)
+    length, width = tbl.number("length_m", lo=1.0, hi=100000.0), tbl.number("width_m", lo=0.1)
+    bend, spacing = tbl.number("bend_m", 0.0), tbl.number("waypoint_spacing_m", 10.0, lo=0.5)
+    if shape == "meander":
+        return meander_corridor_mission(length, width, tbl.integer("legs", lo=1, hi=1000), spacing, value_to_go)
+    if shape == "zigzag":
+        return zigzag_corridor_mission(length, width, bend, tbl.integer("legs", lo=1, hi=1000), spacing, value_to_go)
+    if tbl.has("legs"):
+        raise tbl.error("legs", "is a zigzag corridor's field; this corridor's shape is s-bend")
+    m = corridor_mission(length, width, bend, spacing)
+    return Mission(m.kind, m.waypoints, m.start, m.corridor_centerline, m.corridor_half_width_m, value_to_go)
 
 
 def random_track(

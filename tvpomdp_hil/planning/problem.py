@@ -38,6 +38,7 @@ from ..model import (
 from ..profiles import VehicleProfile
 from ..progress import MissionProgress
 from .base import reference_bearing
+from .geodesic import CorridorGeodesic
 from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
 
 __all__ = [
@@ -397,6 +398,12 @@ class GridTVPOMDP:
         self.tm_deep = TransitionModel.from_profile(profile, self.cell, n_quad=self.n_quad_deep)
         self.margin = max(self.tm.reach_cells, self.tm_deep.reach_cells) + 1
         self.geometry = PathGeometry(mission)
+        # the mission's choice of distance-to-go in a corridor (the centreline's path length by default)
+        self.geodesic = (
+            CorridorGeodesic(mission)
+            if mission.value_to_go == "geodesic" and mission.corridor_centerline is not None
+            else None
+        )
         self.deep = _deep_action_set(profile, self.deep_speeds)
         na, nc, m = self.n_along, self.n_cross, self.margin
         self.pw = nc + 2 * m
@@ -590,8 +597,9 @@ class GridTVPOMDP:
             future = g ** (togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
         else:
             # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
-            # the distance-to-go is the path length left from the cell's nearest point of the path
-            n_rem = met.remaining_m / self.step_len_m
+            # the distance-to-go is the path length left from the cell's nearest point of the path, or,
+            # for a mission whose value_to_go is "geodesic", the shortest route's length through H_safe
+            n_rem = (met.remaining_m if self.geodesic is None else self.geodesic(pts)) / self.step_len_m
             future = g**n_rem * rw.goal
         terminal = (
             rw.safe_step * G(n_rem)
@@ -739,7 +747,11 @@ class GridTVPOMDP:
     # ------------------------------------------------------------------------------------ per decision
 
     def reference_bearing(self, belief: GridBelief, progress: MissionProgress) -> float:
-        """The frame's bearing for this decision (:func:`~tvpomdp_hil.planning.base.reference_bearing`)."""
+        """The frame's bearing for this decision (:func:`~tvpomdp_hil.planning.base.reference_bearing`;
+        with the geodesic value-to-go, the shortest route's direction at the belief's mean,
+        :meth:`~tvpomdp_hil.planning.geodesic.CorridorGeodesic.descent_bearing`)."""
+        if self.geodesic is not None:  # the shortest route's own direction, not the guidance leg's
+            return self.geodesic.descent_bearing(belief.mean_enu)
         return reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
 
     def finished(self, progress: MissionProgress) -> bool:
