@@ -100,6 +100,9 @@ def test_mission_table_fields_and_metadata_round_trip() -> None:
     assert mission_from_metadata(old).value_to_go == "centreline"
     with pytest.raises(ConfigError, match="legs"):
         mission_from_table(Table({"kind": "corridor", "length_m": 300.0, "width_m": 6.0, "legs": 3}, "test"))
+    with pytest.raises(ConfigError, match="bend_m"):
+        mission_from_table(Table({"kind": "corridor", "shape": "meander", "length_m": 96.0, "width_m": 6.0,
+                                  "legs": 4, "bend_m": 15.0}, "test"))
     with pytest.raises(ConfigError, match="value_to_go"):
         mission_from_table(Table({"kind": "corridor", "length_m": 300.0, "width_m": 6.0,
                                   "value_to_go": "straight"}, "test"))

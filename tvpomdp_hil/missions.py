@@ -2,7 +2,10 @@
 
 - ``track``: the USV's ordered waypoints (150 in the paper) along a sinuous line, then a final goal.
 - ``corridor``: the rover's start → goal run inside a safe corridor ``H_safe`` of given width around
-  an S-shaped centreline; everything else is ``H_unsafe``.
+  a centreline (``shape``: one S-bend, a zig-zag of straight legs, or a meander of semicircles);
+  everything else is ``H_unsafe``. ``value_to_go`` says what the rover planner steers by: the path
+  length along the guidance waypoints (``"centreline"``, the default) or the shortest route through
+  ``H_safe`` (``"geodesic"``, :mod:`tvpomdp_hil.planning.geodesic`).
 
 Pure geometry; reading and writing mission files (QGC ``.plan``, WPL 110) lives with the edges.
 """
@@ -205,11 +208,13 @@ def mission_from_table(tbl: Table) -> Mission:
     length, width = tbl.number("length_m", lo=1.0, hi=100000.0), tbl.number("width_m", lo=0.1)
     bend, spacing = tbl.number("bend_m", 0.0), tbl.number("waypoint_spacing_m", 10.0, lo=0.5)
     if shape == "meander":
+        if tbl.has("bend_m"):
+            raise tbl.error("bend_m", "does not apply to a meander: its bends are semicircles of radius length_m / (2 legs)")
         return meander_corridor_mission(length, width, tbl.integer("legs", lo=1, hi=1000), spacing, value_to_go)
     if shape == "zigzag":
         return zigzag_corridor_mission(length, width, bend, tbl.integer("legs", lo=1, hi=1000), spacing, value_to_go)
     if tbl.has("legs"):
-        raise tbl.error("legs", "is a zigzag corridor's field; this corridor's shape is s-bend")
+        raise tbl.error("legs", "is a field of the zigzag and meander corridors; this corridor's shape is s-bend")
     m = corridor_mission(length, width, bend, spacing)
     return Mission(m.kind, m.waypoints, m.start, m.corridor_centerline, m.corridor_half_width_m, value_to_go)
 
