@@ -7,18 +7,11 @@ Prints simulated seconds per wall second measured by the client (slope of SYSTEM
 against its wall clock), the message rate it parsed, the SITL's own summary line, and simulated
 seconds per CPU second of the SITL process — the speed-up one core sustains, independent of what else
 the machine is doing.
-
-    .venv/bin/python bench/bench_sitl.py --encode-ab 600 --rounds 3
-
-steps the in-process lockstep SITL (``inproc:``) from a controller-side ``Vehicle`` for that many 100 ms
-frames per round, alternating the SITL's own framing (``sitl.mavlink.encode``) with pymavlink's ``pack``
-in one process, and prints the CPU time per frame of each (SITL and client together).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import socket
 import sys
@@ -32,46 +25,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from sitl.testing import SitlProcess  # noqa: E402
 
 
-def _inproc_frames(frames: int, vehicle: str, pack: str) -> float:
-    """CPU seconds per frame of ``frames`` lockstep frames, the SITL framing with ``pack`` (ours | pymavlink)."""
-    import sitl.links
-    from sitl.cli import InprocSitl
-    from sitl.mavlink import encode
-    from tvpomdp_hil.mav.link import connect
-    from tvpomdp_hil.mav.vehicle import Vehicle
-
-    sitl.links.encode = encode if pack == "ours" else (lambda msg, codec: msg.pack(codec))
-    try:
-        with InprocSitl(["--vehicle", vehicle, "--lockstep", "--epoch", "1767225600"], name=f"bench-{pack}") as s:
-            link = connect(s.url)
-            v = Vehicle(link, lockstep=True)
-            link.send(link._mav.heartbeat_encode(6, 8, 0, 0, 4))
-            link.recv_all(0.0)
-            t0 = time.process_time()
-            for _ in range(frames):
-                v.step()
-            cpu = time.process_time() - t0
-            link.close()
-    finally:
-        sitl.links.encode = encode
-    return cpu / frames
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--speedup", default="0", help="SITL --speedup (0 = as fast as possible)")
     ap.add_argument("--wall", type=float, default=10.0, help="wall seconds to measure")
     ap.add_argument("--vehicle", default="usv")
-    ap.add_argument("--encode-ab", type=int, metavar="FRAMES", help="in-process A/B of the SITL's framing")
-    ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
-    if a.encode_ab:
-        for r in range(a.rounds):
-            for pack in ("pymavlink", "ours"):
-                print(f"round {r}: {pack:9s} {_inproc_frames(a.encode_ab, a.vehicle, pack) * 1e3:.3f} ms CPU per frame",
-                      flush=True)
-        print(f"load average {os.getloadavg()[0]:.1f}")
-        return 0
     args = ["--vehicle", a.vehicle, "--speedup", a.speedup, "--max-wall-s", str(a.wall + 5), "--gps-hz", "10"]
     with SitlProcess(args) as s:
         sock = socket.create_connection(("127.0.0.1", s.port))

@@ -24,7 +24,7 @@ from tvpomdp_hil.transport import pipe
 from tvpomdp_hil.transport.sockets import Stream, TcpServer
 from tvpomdp_hil.transport.sockets import open_endpoint as open_socket
 
-from .mavlink import encode, mavlink, new_codec
+from .mavlink import mavlink, new_codec
 from .streams import StreamTable
 
 MAX_UDP_PEERS = 8
@@ -85,7 +85,7 @@ class Channel:
     last_peer: tuple[str, int] | None = None
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
-        buf = encode(msg, self.codec)
+        buf = msg.pack(self.codec)
         self.codec.seq = (self.codec.seq + 1) & 0xFF
         return buf
 
