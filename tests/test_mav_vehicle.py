@@ -14,6 +14,7 @@ from tvpomdp_hil.mav.codec import Autopilot
 from tvpomdp_hil.mav.link import connect, offline_link
 from tvpomdp_hil.mav.testing import GUIDED_TIMEOUT_TEXT, ScriptedAutopilot
 from tvpomdp_hil.mav.vehicle import (
+    REBOOT_CHECK_S,
     ArduPilotSetpointForm,
     EventKind,
     Setpoint,
@@ -163,7 +164,12 @@ def test_link_loss_then_mode_changed_does_not_resume(rover):
     peer.go_silent(1.2)
     pump_for(v, 1.0)
     peer.pilot_set_mode("HOLD")  # failsafe-like: vehicle went to HOLD while we could not hear it
-    pump_for(v, 0.8)
+    # the returning heartbeat's mode change is judged at the next boot-clock reading (the scripted peer's
+    # SYSTEM_TIME, 1 Hz) or REBOOT_CHECK_S after the return: wait for that, not a fixed 0.8 s (a CI run's
+    # SYSTEM_TIME fell just after such a window)
+    end = time.monotonic() + 0.2 + REBOOT_CHECK_S + 1.0
+    while time.monotonic() < end and not v.pilot_took_over:
+        v.pump(0.02)
     assert v.link_ok and v.pilot_took_over and not v.can_command
 
 
