@@ -49,7 +49,7 @@ from sitl.testing import SitlProcess  # noqa: E402
 from tvpomdp_hil.mav.dialect import mavlink, new_parser  # noqa: E402
 from tvpomdp_hil.mcaplog import topics  # noqa: E402
 from tvpomdp_hil.mcaplog.reader import LogReader, decode_metadata_value  # noqa: E402
-from tvpomdp_hil.metrics import FIX_REPEATED  # noqa: E402
+from tvpomdp_hil.mcaplog.topics import FIX_REPEATED  # noqa: E402
 from tvpomdp_hil.proxy.testing import ProxyProcess  # noqa: E402
 
 CLI = str(Path(sys.executable).parent / "tvpomdp-hil")

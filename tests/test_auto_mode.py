@@ -20,7 +20,7 @@ from tvpomdp_hil.automission import AUTO_PLANNER, MISSION_REACHED, MissionUpload
 from tvpomdp_hil.controller import BrainSettings
 from tvpomdp_hil.mcaplog import topics
 from tvpomdp_hil.mcaplog.reader import LogReader
-from tvpomdp_hil.metrics import AUTO_STEP
+from tvpomdp_hil.mcaplog.topics import AUTO_STEP
 from tvpomdp_hil.missions import Mission
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.replay import replay_log

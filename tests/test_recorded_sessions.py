@@ -24,9 +24,9 @@ from tvpomdp_hil.geodesy import GeoOrigin
 from tvpomdp_hil.mav.link import offline_link
 from tvpomdp_hil.mav.vehicle import Vehicle
 from tvpomdp_hil.mcaplog.reader import LogReader
-from tvpomdp_hil.mcaplog.topics import FIX, FIX_REJECTED, MAVLINK_IN
+from tvpomdp_hil.mcaplog.topics import FIX, FIX_REJECTED, FIX_REPEATED, MAVLINK_IN
 from tvpomdp_hil.mcaplog.writer import LogWriter
-from tvpomdp_hil.metrics import FIX_REPEATED, mission_from_metadata
+from tvpomdp_hil.metrics import mission_from_metadata
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.replay import replay_log
 

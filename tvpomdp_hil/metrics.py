@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 
 from .geodesy import GeoOrigin
-from .mcaplog.topics import AUTO_STEP, FIX_REPEATED, TRACK  # noqa: F401  (re-exported: defined here before)
 from .missions import Mission
 from .profiles import RewardSpec
 from .progress import MissionScorer
