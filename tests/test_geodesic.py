@@ -98,6 +98,10 @@ def test_mission_table_fields_and_metadata_round_trip() -> None:
     old = mission_to_metadata(corridor_mission(300.0, 6.0, 15.0, 10.0))
     del old["value_to_go"]  # a log written before the field: the centreline, as then
     assert mission_from_metadata(old).value_to_go == "centreline"
+    # every shape in geodesic mode scores the goal alone, the s-bend too
+    sb = mission_from_table(Table({"kind": "corridor", "length_m": 300.0, "width_m": 6.0, "bend_m": 15.0,
+                                   "value_to_go": "geodesic"}, "test"))
+    np.testing.assert_allclose(sb.waypoints, [[300.0, 0.0]], atol=1e-9)
     with pytest.raises(ConfigError, match="legs"):
         mission_from_table(Table({"kind": "corridor", "length_m": 300.0, "width_m": 6.0, "legs": 3}, "test"))
     with pytest.raises(ConfigError, match="bend_m"):

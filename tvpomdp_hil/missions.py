@@ -216,7 +216,8 @@ def mission_from_table(tbl: Table) -> Mission:
     if tbl.has("legs"):
         raise tbl.error("legs", "is a field of the zigzag and meander corridors; this corridor's shape is s-bend")
     m = corridor_mission(length, width, bend, spacing)
-    return Mission(m.kind, m.waypoints, m.start, m.corridor_centerline, m.corridor_half_width_m, value_to_go)
+    wps = m.waypoints[-1:] if value_to_go == "geodesic" else m.waypoints  # the goal alone, as _guided_corridor
+    return Mission(m.kind, wps, m.start, m.corridor_centerline, m.corridor_half_width_m, value_to_go)
 
 
 def random_track(
