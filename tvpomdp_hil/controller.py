@@ -54,7 +54,6 @@ from .mav import codec
 from .mav.dialect import mavlink
 from .mav.vehicle import EventKind, Setpoint, Vehicle
 from .mcaplog.schemas import log_level_from_mav_severity
-from .mcaplog.topics import TRUTH_DEVIATION  # noqa: F401  (re-exported: defined here before)
 from .mcaplog.writer import LogWriter
 from .metrics import RunMetrics, mission_to_metadata
 from .missions import Mission
