@@ -28,8 +28,11 @@ from tvpomdp_hil.mcaplog import (
     schemas,
     topics,
 )
+from tvpomdp_hil.records import DecisionRecord, EstimateRecord, EvidenceRecord
 
 MS = 1_000_000
+SAMPLE_NUMPY = "/sample/numpy"
+SAMPLE_DATACLASS = "/sample/dataclass"
 
 
 @dataclass(frozen=True)
@@ -47,12 +50,17 @@ def write_sample(path, n=50):
             w.write(topics.FIX, location_fix(t, -35.36 + i * 1e-6, 149.16, 584.0, h_sigma_m=1.5), t)
             w.write_mavlink("in", bytes([0xFD, i % 256, 1, 2]), t)
             w.write_mavlink("out", bytes([0xFD, 0, i % 256]), t + 1)
-            w.write(topics.ESTIMATE, {"T_hat": np.float64(0.7), "weights": np.array([0.2, 0.8])}, t + 2)
-            w.write(topics.DECISION, Decision(i, i % 5, 1.5, 2.0), t + 3)
+            # numpy values and a dataclass on topics of no schema of their own; the run's records on theirs
+            w.write(SAMPLE_NUMPY, {"T_hat": np.float64(0.7), "weights": np.array([0.2, 0.8])}, t + 2)
+            w.write(SAMPLE_DATACLASS, Decision(i, i % 5, 1.5, 2.0), t + 3)
+            w.write(topics.ESTIMATE, EstimateRecord(i * 0.1, 0.7, "mpse", EvidenceRecord(False, "first step")).to_log(),
+                    t + 2)
+            w.write(topics.DECISION, DecisionRecord(i * 0.1, 0.7, i % 5, "ahead", 0.5, 2.0, 1.5, i, "mpse").to_log(),
+                    t + 3)
             w.write(topics.STATUSTEXT, log_entry(t, "Throttle armed", level=log_level_from_mav_severity(6),
                                                  name="autopilot"), t + 4)
         w.write(topics.EVENT, log_entry(t, "link lost", kind="link_lost", data={"silence_s": 3.1}), t + 5)
-    return n * 6 + 1
+    return n * 8 + 1
 
 
 def test_roundtrip_topics_encodings_and_metadata(tmp_path):
@@ -63,8 +71,9 @@ def test_roundtrip_topics_encodings_and_metadata(tmp_path):
     assert len(records) == total and not reader.truncated and reader.complete
     first = {r.topic: r for r in reversed(records)}
     assert first[topics.MAVLINK_IN].data == bytes([0xFD, 0, 1, 2])
-    assert first[topics.ESTIMATE].data == {"T_hat": 0.7, "weights": [0.2, 0.8]}
-    assert first[topics.DECISION].data == {"step": 0, "action": 0, "value": 1.5, "latency_ms": 2.0}
+    assert first[SAMPLE_NUMPY].data == {"T_hat": 0.7, "weights": [0.2, 0.8]}
+    assert first[SAMPLE_DATACLASS].data == {"step": 0, "action": 0, "value": 1.5, "latency_ms": 2.0}
+    assert first[topics.DECISION].data["planner"] == "mpse" and first[topics.ESTIMATE].data["usable"] is False
     assert first[topics.FIX].log_time_ns == 1_000_000_000
     times = [r.log_time_ns for r in records if r.topic == topics.FIX]
     assert times == sorted(times) and all(isinstance(t, int) for t in times)

@@ -213,6 +213,13 @@ def test_the_log_the_metrics_and_a_sink_see_the_same_records(tmp_path: Path) -> 
             topics=list(topics.RECORD_TYPE), log_time_order=False)]
     assert logged == [(topics.topic_of(rec), t, encode_json(rec.to_log())) for rec, t in sink.got]
 
+    # every logged object validates against the schema its channel names in the log
+    import jsonschema
+    with log.open("rb") as f:
+        for schema, _ch, m in make_reader(f).iter_messages(topics=list(topics.RECORD_TYPE), log_time_order=False):
+            assert schema is not None and schema.name != "tvpomdp.Record", _ch.topic
+            jsonschema.validate(json.loads(m.data), json.loads(schema.data))
+
     # each logged object parses back into a record equal to the one the run made
     parsed = list(log_records(LogReader(log).read_all(), str(log)))
     assert parsed == [rec for rec, _ in sink.got]
@@ -226,3 +233,25 @@ def test_the_log_the_metrics_and_a_sink_see_the_same_records(tmp_path: Path) -> 
     assert m.summary() == result.summary
     assert {k: replayed[k] for k in result.summary} == result.summary and replayed["matches_logged_summary"]
     assert result.summary["fixes_repeated"] > 0 and result.summary["fixes_rejected"] > 0
+
+
+def test_each_topic_schema_lists_exactly_the_fields_its_records_write() -> None:
+    """A Foxglove user reads the log's schemas: every logged object validates against its topic's
+    schema, and an own ``tvpomdp.*`` schema names no field its record type never writes."""
+    import jsonschema
+
+    from tvpomdp_hil.mcaplog import schemas
+
+    written: dict[str, set[str]] = {}
+    for rec in EXAMPLES:
+        topic = topics.topic_of(rec)
+        name = schemas.TOPIC_SCHEMA.get(topic)
+        assert name is not None, f"{topic} has no schema of its own"
+        obj = json.loads(encode_json(rec.to_log()))
+        jsonschema.validate(obj, schemas.SCHEMAS[name])
+        written.setdefault(name, set()).update(obj)
+    for name, keys in written.items():
+        if name.startswith("tvpomdp."):
+            assert set(schemas.SCHEMAS[name]["properties"]) == keys, name
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**EXAMPLES[13].to_log(), "step": 3}, schemas.DECISION)
