@@ -72,7 +72,7 @@ def test_run_without_a_terminal_needs_yes(tmp_path: Path) -> None:
     assert "pass --yes" in out.stderr and "Safety summary" in out.stderr
 
 
-HEAVY = ("scipy", "filterpy", "matplotlib", "pymavlink", "mcap", "foxglove", "tqdm", "tvpomdp_hil.controller")
+HEAVY = ("scipy", "filterpy", "matplotlib", "pymavlink", "mcap", "foxglove", "tqdm", "numba", "tvpomdp_hil.controller")
 
 
 def modules_after_help(*args: str) -> set[str]:

@@ -429,62 +429,6 @@ def gps_likelihood(grid: Grid, fix_enu: np.ndarray, sigma_m: float) -> tuple[np.
 # rewards
 
 
-def _capsule_interval(
-    x: np.ndarray, k: np.ndarray, du: np.ndarray, dv: np.ndarray, radii: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Interval of ``y`` with the point ``(x, y)`` within ``r`` of the segment ``(0,0)→(du[k], dv[k])``
-    (lo > hi: empty), ``(len(radii), len(x))``: every radius at every point.
-
-    The capsule is the union of its two end disks and its band, convex, so the interval is the hull of
-    theirs. What depends on the move alone (length, direction) is computed once per move and what
-    depends on the point alone (the band's ends along the segment) once per point; only the parts
-    that depend on the radius run on the full ``(radius, point)`` batch. Numpy has no capsule
-    primitive; this is the minimum of passes over that batch, with the same arithmetic per element
-    as the one-radius formula.
-    """
-    inf, big = np.inf, 1e12
-    r = radii[:, None]
-    r2 = r * r
-    # per move: length and direction; a (near) zero component degenerates the band's bounds
-    L_m = np.hypot(du, dv)
-    Ls = np.where(L_m > 0, L_m, 1.0)
-    cu_m, cv_m = du / Ls, dv / Ls
-    ok_u_m = np.abs(cu_m) > 1e-12
-    ok_v_m = np.abs(cv_m) > 1e-12
-    cu, cv, L, dvk = cu_m[k], cv_m[k], L_m[k], dv[k]
-    ok_u, ok_v = ok_u_m[k], ok_v_m[k]
-    # end disks
-    h2 = r2 - x * x
-    ok = h2 >= 0
-    h = np.sqrt(np.maximum(h2, 0.0))
-    lo = np.where(ok, -h, inf)
-    hi = np.where(ok, h, -inf)
-    xd = x - du[k]
-    h2 = r2 - xd * xd
-    ok = h2 >= 0
-    h = np.sqrt(np.maximum(h2, 0.0), out=h)
-    np.minimum(lo, dvk - h, out=lo, where=ok)
-    np.maximum(hi, dvk + h, out=hi, where=ok)
-    # band: projection in [0, L], perpendicular distance <= r
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xcv = x * cv
-        a1 = np.where(ok_u, (xcv - r) / cu, -big)
-        a2 = np.where(ok_u, (xcv + r) / cu, big)
-        # |cu| ~ 0 (pure lateral move): the band needs |x| <= r, y free (the t-range bounds it below)
-        lat_ok = np.where(ok_u, True, np.abs(x) <= r)
-        xcu = x * cu
-        t1 = np.where(ok_v, (0.0 - xcu) / cv, -big)
-        t2 = np.where(ok_v, (L - xcu) / cv, big)
-        t_ok = np.where(ok_v, True, (xcu >= 0) & (xcu <= L)) & (L > 0)
-        t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
-    band_lo = np.maximum(np.minimum(a1, a2), t_lo)
-    band_hi = np.minimum(np.maximum(a1, a2), t_hi)
-    band_ok = lat_ok & t_ok & (band_lo <= band_hi)
-    np.minimum(lo, band_lo, out=lo, where=band_ok)
-    np.maximum(hi, band_hi, out=hi, where=band_ok)
-    return lo, hi
-
-
 def waypoint_crossing_rewards(
     u_rows: np.ndarray,
     grid: Grid,
@@ -497,6 +441,7 @@ def waypoint_crossing_rewards(
     radius_m: float | np.ndarray,
     segment_offsets: np.ndarray | None = None,
     columns: np.ndarray | None = None,
+    pick: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
 
@@ -519,14 +464,19 @@ def waypoint_crossing_rewards(
     (sorted, distinct; optional) evaluates only those columns, ``(n_actions, len(u_rows), len(columns))``:
     each run is cut to the columns it covers, so the running sum spans those alone (a belief's support
     at the root needs a few of ``n_cross``); the sums agree with the full result to rounding.
+    ``pick`` (positions in ``u_rows``, positions in ``columns``; with ``columns``) returns only those
+    cells, ``(n_actions, len(pick[0]))``: the same values as indexing the result with them.
     """
     radii = np.atleast_1d(np.asarray(radius_m, dtype=float)).ravel()
     rows = np.asarray(u_rows, dtype=np.int64)
     nr, nc = rows.size, grid.n_cross
     n_out = nc if columns is None else len(columns)
+    if pick is not None and columns is None:
+        raise ValueError("pick needs columns")
+    shape = (n_actions, nr, n_out) if pick is None else (n_actions, len(pick[0]))
     wps = np.asarray(waypoints_uv, dtype=float).reshape(-1, 2)
     if wps.size == 0 or rows.size == 0 or len(displacements) == 0:
-        return np.zeros((n_actions, nr, n_out))
+        return np.zeros(shape)
     uc = grid.u_centres[rows]
     if np.any(np.diff(uc) < 0):
         raise ValueError("u_rows must be sorted")
@@ -535,81 +485,28 @@ def waypoint_crossing_rewards(
     e = du / c
     fl = np.floor(e)
     frac = e - fl
-    # rows whose move can cross each station (u_row sorted): forward from u_w - (fl+1) c <= u_row < u_w,
-    # backward (fl < 0) from u_w <= u_row < u_w - fl c
-    uw = wps[None, :, 0]
-    spans = (
-        (
-            np.searchsorted(uc, uw - ((fl + 1.0) * c)[:, None], side="left"),
-            np.searchsorted(uc, uw, side="left"),
-        ),
-        (np.searchsorted(uc, uw, side="left"), np.searchsorted(uc, uw - (fl * c)[:, None], side="left")),
+    # per move: length and direction; a (near) zero component degenerates the capsule's band
+    dv = np.ascontiguousarray(displacements[:, 1], dtype=float)
+    L = np.hypot(du, dv)
+    Ls = np.where(L > 0, L, 1.0)
+    cu, cv = du / Ls, dv / Ls
+    offsets = np.zeros((du.size, 2)) if segment_offsets is None else np.asarray(segment_offsets, float)
+    cols = np.zeros(0, np.int64) if columns is None else np.ascontiguousarray(columns, dtype=np.int64)
+    none = np.zeros(0, np.int64)
+    pick_row, pick_col = (none, none) if pick is None else (np.asarray(p, dtype=np.int64).ravel() for p in pick)
+    # compiled loop (see tvpomdp_hil.kernels for why); imported here so that a process that never
+    # plans does not import numba
+    from .kernels import crossing_runs
+
+    out = crossing_runs(
+        uc, np.ascontiguousarray(du, dtype=float), dv, fl, frac, cu, cv, L, np.abs(cu) > 1e-12,
+        np.abs(cv) > 1e-12, np.ascontiguousarray(wps),
+        np.ascontiguousarray(waypoint_values, dtype=float), np.ascontiguousarray(outcome_weight, dtype=float),
+        np.ascontiguousarray(outcome_action, dtype=np.int64), np.ascontiguousarray(radii),
+        np.ascontiguousarray(offsets, dtype=float), float(grid.v0), float(c), int(nc), int(n_actions), cols,
+        np.ascontiguousarray(pick_row), np.ascontiguousarray(pick_col),
     )
-    ks, rs, ws, sg = [], [], [], []
-    for sign, (r_lo, r_hi) in zip((1.0, -1.0), spans, strict=True):
-        r_lo, r_hi = np.broadcast_arrays(r_lo, r_hi)
-        counts = np.maximum(r_hi - r_lo, 0).ravel()
-        total = int(counts.sum())
-        if total == 0:
-            continue
-        pair = np.repeat(np.arange(counts.size), counts)
-        first = np.repeat(np.cumsum(counts) - counts, counts)
-        kk, ww = np.divmod(pair, wps.shape[0])
-        ks.append(kk)
-        ws.append(ww)
-        rs.append(r_lo.ravel()[pair] + (np.arange(total) - first))
-        sg.append(np.full(total, sign))
-    if not ks:
-        return np.zeros((n_actions, nr, n_out))
-    k, w, r, sign = (np.concatenate(a) for a in (ks, ws, rs, sg))
-    x = wps[w, 0] - uc[r]
-    # share of the landing mass (split 1-f / f between the rows fl and fl+1 above the start) that ends
-    # at or past the station, minus 1 if the start already was: +1 or +f forward, -1 or -(1-f) backward
-    share = np.where(
-        sign > 0,
-        np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k]),
-        np.where(x > (fl[k] + 1.0) * c + 1e-9, -1.0, -(1.0 - frac[k])),
-    )
-    # a crossing with no share (a move that stays in its row) pays nothing at any radius
-    paid = share != 0.0
-    k, w, r, x, share = k[paid], w[paid], r[paid], x[paid], share[paid]
-    vw = wps[w, 1]
-    val_all = outcome_weight[k] * share * waypoint_values[w] / radii.size
-    base_all = (outcome_action[k] * nr + r) * (nc + 1)
-    # every crossing once per radius, as one flat batch (row-major: radius, then crossing)
-    m_all = x.size
-    if segment_offsets is None:
-        lo, hi = _capsule_interval(x, k, du, displacements[:, 1], radii)
-    else:
-        lo, hi = _capsule_interval(x - segment_offsets[k, 0], k, du, displacements[:, 1], radii)
-        ov = segment_offsets[k, 1]
-        lo += ov
-        hi += ov
-    # start v such that v_w - v_start in [lo, hi]  ->  v_start in [v_w - hi, v_w - lo]
-    j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
-    j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
-    j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
-    j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
-    ok = (j_lo <= j_hi) & (lo <= hi)
-    if not np.any(ok):
-        return np.zeros((n_actions, nr, n_out))
-    base = np.broadcast_to(base_all, (radii.size, m_all))[ok]
-    val = np.broadcast_to(val_all, (radii.size, m_all))[ok]
-    j_lo, j_hi = j_lo[ok], j_hi[ok]
-    if columns is not None:
-        # the run [j_lo, j_hi] of cells covers the chosen columns [searchsorted(lo), searchsorted(hi+1))
-        cols = np.asarray(columns, dtype=np.int64)
-        base = base // (nc + 1) * (n_out + 1)
-        j_lo = np.searchsorted(cols, j_lo, side="left")
-        j_hi = np.searchsorted(cols, j_hi, side="right") - 1
-        nc = n_out
-    n = n_actions * nr * (nc + 1)
-    diff = np.bincount(base + j_lo, weights=val, minlength=n) - np.bincount(
-        base + j_hi + 1, weights=val, minlength=n
-    )
-    # every run closes inside its own row block, so one flat running sum fills them all
-    out = np.cumsum(diff).reshape(n_actions, nr, nc + 1)
-    return out[..., :nc]
+    return out.reshape(shape)
 
 
 def step_cost_cells(

@@ -44,29 +44,46 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def values_after_root(problem: GridTVPOMDP, lay: LocalLayout, T_seq: np.ndarray) -> np.ndarray:
-    """``W_1 = r + γ V_1`` on the padded grid, by backward induction from the terminal heuristic."""
+def values_after_root(
+    problem: GridTVPOMDP, lay: LocalLayout, T_seq: np.ndarray, at: np.ndarray | None = None
+) -> np.ndarray:
+    """``W_1 = r + γ V_1`` on the padded grid, by backward induction from the terminal heuristic.
+
+    ``at`` (padded cell indices; optional): ``W_1`` is wanted there only, so each backup runs on just
+    the cells that those depend on through the remaining steps (the cells within the levels' move
+    reach of them, level by level); elsewhere ``W_1`` then holds ``r + γ`` times the terminal
+    heuristic. The values at ``at`` are the same as those of the full backup, bit for bit."""
+    from ..kernels import backup_cells, backup_max, dilate_rows, row_hull  # compiled (see there why)
+
     g = problem.gamma
-    V = lay.terminal
     interior = problem.interior
     inner_absorbing = lay.absorbing[interior]
-    inner_terminal = lay.terminal[interior]
+    levels = ["deep" if d == 1 else "deeper" for d in range(problem.horizon)]
+    # the interior cells each depth's backup runs on, from the root down (depth 0 unused)
+    cells: list[np.ndarray] = [np.zeros(0, np.int64)]
+    if at is None:
+        every = np.flatnonzero(~inner_absorbing)
+        cells += [every] * (problem.horizon - 1)
+    else:
+        # the cells needed, as one column interval per padded row (a superset: the hull of each row's)
+        lo, hi = row_hull(np.ascontiguousarray(at, dtype=np.int64), problem.pw, problem.ph)
+        for d in range(1, problem.horizon):
+            cells.append(backup_cells(lo, hi, problem.margin, problem.n_along, problem.n_cross, inner_absorbing))
+            if d + 1 < problem.horizon:
+                lo, hi = dilate_rows(lo, hi, problem.move_ops[levels[d]][1].reach_rows)
+    V = lay.terminal
     for d in range(problem.horizon - 1, 0, -1):
         W = lay.step_reward + g * V
         T = float(T_seq[d])
-        sel, basis = problem.move_ops["deep" if d == 1 else "deeper"]
-        Y = (basis.shifts @ W).reshape(basis.n_moves, -1)  # every shared move applied once
+        sel, basis = problem.move_ops[levels[d]]
         coef = T * basis.w_nom + (1.0 - T) * basis.w_dev
-        if sel.size == lay.deep_rn.shape[0]:  # the level keeps every row: no gathered copies
-            q = T * lay.deep_rn
-            q += (1.0 - T) * lay.deep_rd
-        else:
-            q = T * lay.deep_rn[sel] + (1.0 - T) * lay.deep_rd[sel]
-        for k in range(coef.shape[1]):
-            q += coef[:, k, None] * Y[basis.idx[:, k]]
-        v_in = q.max(axis=0)
+        # every shared move applied once, then the best action's mix of them per cell
+        v_in = backup_max(
+            W, interior, cells[d], basis.move_off, basis.move_w, basis.move_n, basis.idx, coef,
+            lay.deep_rn, lay.deep_rd, sel, T,
+        )
         V = lay.terminal.copy()
-        V[interior] = np.where(inner_absorbing, inner_terminal, v_in)
+        V[interior[cells[d]]] = v_in
     return lay.step_reward + g * V
 
 
@@ -74,7 +91,10 @@ def qmdp_root_q(
     problem: GridTVPOMDP, lay: LocalLayout, cells: np.ndarray, weights: np.ndarray, T_seq: np.ndarray
 ) -> np.ndarray:
     """QMDP at the root over all actions: ``Σ_s b(s) [R(s,a) + Σ_s' T̂(s'|s,a) (r(s') + γ V_1(s'))]``."""
-    W1 = values_after_root(problem, lay, T_seq)
+    from ..kernels import root_values  # compiled (see there why)
+
+    p = problem.interior[cells]  # (K,) flat padded index
+    W1 = values_after_root(problem, lay, T_seq, at=(p[:, None] + problem.root_reach[None, :]).ravel())
     grid = lay.grid
     rows = cells // problem.n_cross
     cols = cells % problem.n_cross
@@ -88,15 +108,11 @@ def qmdp_root_q(
     r_all = problem.crossing_rewards(
         urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], at=(rinv, cols)
     )  # (2A, K)
-    rn, rd = r_all[:A], r_all[A:]
-    p = problem.interior[cells]  # (K,) flat padded index
-    wn = (W1[p[None, :, None] + problem.root_n_off[:, None, :]] * problem.root_n_w[:, None, :]).sum(-1)
-    wd = (W1[p[None, :, None] + problem.root_d_off[:, None, :]] * problem.root_d_w[:, None, :]).sum(-1)
-    T0 = float(T_seq[0])
-    q = T0 * (rn + wn) + (1.0 - T0) * (rd + wd)  # (A, K)
-    done = lay.done[p]
-    q = np.where(done[None, :], 0.0, q)
-    return q @ weights
+    return root_values(
+        W1, p, problem.root_n_off, problem.root_n_w, problem.root_d_off, problem.root_d_w,
+        np.ascontiguousarray(r_all[:A]), np.ascontiguousarray(r_all[A:]), float(T_seq[0]), lay.done[p],
+        np.ascontiguousarray(weights, dtype=float),
+    )
 
 
 class MPSEPlanner:

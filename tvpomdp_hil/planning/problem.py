@@ -91,29 +91,28 @@ def _deep_action_set(profile: VehicleProfile, n_speeds: int) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
-def _stencil_operator(stencils: list[Stencil], grid: Grid, margin: int) -> sp.csr_matrix:
-    """Rows ``(a, s)`` for interior cells ``s``; columns index the grid padded by ``margin`` cells."""
-    na, nc = grid.shape
-    pw = nc + 2 * margin
-    ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
-    base = ((ii + margin) * pw + (jj + margin)).ravel()
-    S = base.size
-    indptr = [np.zeros(1, np.int64)]
-    cols, vals = [], []
-    total = 0
-    for st in stencils:
-        off = st.di * pw + st.dj
-        order = np.argsort(off, kind="stable")
-        c = base[:, None] + off[order][None, :]
-        v = np.broadcast_to(st.w[order][None, :], c.shape)
-        cols.append(c.ravel())
-        vals.append(v.ravel())
-        indptr.append(total + np.arange(1, S + 1) * off.size)
-        total += S * off.size
-    shape = (len(stencils) * S, (na + 2 * margin) * pw)
-    m = sp.csr_matrix((np.concatenate(vals), np.concatenate(cols), np.concatenate(indptr)), shape=shape)
-    m.has_sorted_indices = True
-    return m
+def _reach_rows(offsets: list[tuple[int, int]]) -> np.ndarray:
+    """``(R, 3)``: for each row offset ``di`` among the cell offsets ``(di, dj)``, ``di`` and the
+    least and greatest ``dj`` with it."""
+    rows: dict[int, list[int]] = {}
+    for di, dj in offsets:
+        rows.setdefault(di, []).append(dj)
+    return np.array([(di, min(js), max(js)) for di, js in sorted(rows.items())], np.int64).reshape(-1, 3)
+
+
+def _sorted_flat_stencils(stencils: list[Stencil], pw: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat padded offsets ``(M, E)`` in increasing order, their weights ``(M, E)`` (zero-padded) and
+    entry counts ``(M,)``: each stencil's gather from a padded grid of width ``pw``, summed in that
+    order by :func:`~tvpomdp_hil.kernels.backup_max`."""
+    E = max(st.w.size for st in stencils)
+    off = np.zeros((len(stencils), E), np.int64)
+    w = np.zeros((len(stencils), E))
+    n = np.zeros(len(stencils), np.int64)
+    for m, st in enumerate(stencils):
+        o = st.di * pw + st.dj
+        order = np.argsort(o, kind="stable")
+        off[m, : o.size], w[m, : o.size], n[m] = o[order], st.w[order], o.size
+    return off, w, n
 
 
 @dataclass(frozen=True)
@@ -122,13 +121,17 @@ class _MoveBasis:
 
     Each action's nominal move and each node of its deviation quadrature is a straight move
     (distance, frame angle); identical moves of different actions — the nominal of one course is a
-    deviation node of its neighbour when the clip is a multiple of the course step — are one row of
-    ``shifts`` (the bilinear split of that move, rows ``(move, cell)``, columns the padded grid).
-    Action ``a`` then is ``Σ_k (T·w_nom[a,k] + (1−T)·w_dev[a,k]) · move[idx[a,k]]``, exactly
-    ``T·N_a + (1−T)·D_a`` of the level's :class:`~tvpomdp_hil.model.TransitionModel`.
+    deviation node of its neighbour when the clip is a multiple of the course step — are one move
+    (the bilinear split of that move as flat padded offsets ``move_off``, weights ``move_w`` and entry
+    counts ``move_n``, :func:`_sorted_flat_stencils`). Action ``a`` then is
+    ``Σ_k (T·w_nom[a,k] + (1−T)·w_dev[a,k]) · move[idx[a,k]]``, exactly ``T·N_a + (1−T)·D_a`` of the
+    level's :class:`~tvpomdp_hil.model.TransitionModel`.
     """
 
-    shifts: sp.csr_matrix
+    move_off: np.ndarray  # (M, E) flat padded offsets, increasing
+    move_w: np.ndarray  # (M, E)
+    move_n: np.ndarray  # (M,) entries per move
+    reach_rows: np.ndarray  # (R, 3) per row offset di of any move's landing cells: di, min dj, max dj
     n_moves: int
     idx: np.ndarray  # (A, K) move rows
     w_nom: np.ndarray  # (A, K)
@@ -171,7 +174,9 @@ def _move_basis(
     stencils = [
         splat_stencil(np.array([[d * math.cos(g) / c, d * math.sin(g) / c]]), np.ones(1)) for d, g in moves
     ]
-    return _MoveBasis(_stencil_operator(stencils, grid, margin), len(moves), idx, w_nom, w_dev)
+    off, w, n = _sorted_flat_stencils(stencils, grid.n_cross + 2 * margin)
+    landing = [(int(di), int(dj)) for st in stencils for di, dj in zip(st.di, st.dj, strict=True)]
+    return _MoveBasis(off, w, n, _reach_rows(landing), len(moves), idx, w_nom, w_dev)
 
 
 def _padded_stencil_arrays(stencils: list[Stencil], pw: int) -> tuple[np.ndarray, np.ndarray]:
@@ -733,9 +738,9 @@ class GridTVPOMDP:
             columns, col_of = np.unique(at[1], return_inverse=True)
             per_move = waypoint_crossing_rewards(
                 u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
-                waypoints_uv, waypoint_values, self.aim_radii_m, offsets, columns,
+                waypoints_uv, waypoint_values, self.aim_radii_m, offsets, columns, (at[0], col_of.ravel()),
             )
-            return mix @ per_move[:, at[0], col_of.ravel()]
+            return mix @ per_move
         per_move = waypoint_crossing_rewards(
             u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
             waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
@@ -815,6 +820,12 @@ class GridTVPOMDP:
         """Every action's root kernel as flat padded offsets, weights and entry counts, nominal then
         deviated (:func:`_flat_stencils`)."""
         return _flat_stencils(list(self.tm.nominal), self.pw), _flat_stencils(list(self.tm.deviation), self.pw)
+
+    @cached_property
+    def root_reach(self) -> np.ndarray:
+        """Every flat padded offset a root kernel (nominal or deviated, any action) lands on, distinct."""
+        st = list(self.tm.nominal) + list(self.tm.deviation)
+        return np.unique(np.concatenate([s.di * self.pw + s.dj for s in st]))
 
     def actions_at(self, depth: int) -> np.ndarray:
         """Profile action indices considered at ``depth`` below the root."""

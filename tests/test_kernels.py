@@ -1,0 +1,322 @@
+"""The compiled kernels (:mod:`tvpomdp_hil.kernels`) give bit for bit what the numpy forms they
+replaced gave: those forms are kept here as references and run on the same inputs, recorded from
+seeded closed loops of both vehicles on their default grids and on seeded random ones (degenerate
+moves, segment offsets, column subsets)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import tvpomdp_hil.model as model
+import tvpomdp_hil.planning.mpse as mpse
+import tvpomdp_hil.planning.problem as problem
+from tvpomdp_hil.belief import GridBelief
+from tvpomdp_hil.missions import corridor_mission, track_mission
+from tvpomdp_hil.model import Grid, LegFrame, TransitionModel
+from tvpomdp_hil.planning import MPSEPlanner
+from tvpomdp_hil.profiles import load_profile
+from tvpomdp_hil.progress import MissionScorer
+
+# ------------------------------------------------------------------------------ numpy references
+
+
+def _ref_capsule_interval(x, k, du, dv, radii):  # type: ignore[no-untyped-def]
+    inf, big = np.inf, 1e12
+    r = radii[:, None]
+    r2 = r * r
+    L_m = np.hypot(du, dv)
+    Ls = np.where(L_m > 0, L_m, 1.0)
+    cu_m, cv_m = du / Ls, dv / Ls
+    ok_u_m = np.abs(cu_m) > 1e-12
+    ok_v_m = np.abs(cv_m) > 1e-12
+    cu, cv, L, dvk = cu_m[k], cv_m[k], L_m[k], dv[k]
+    ok_u, ok_v = ok_u_m[k], ok_v_m[k]
+    h2 = r2 - x * x
+    ok = h2 >= 0
+    h = np.sqrt(np.maximum(h2, 0.0))
+    lo = np.where(ok, -h, inf)
+    hi = np.where(ok, h, -inf)
+    xd = x - du[k]
+    h2 = r2 - xd * xd
+    ok = h2 >= 0
+    h = np.sqrt(np.maximum(h2, 0.0), out=h)
+    np.minimum(lo, dvk - h, out=lo, where=ok)
+    np.maximum(hi, dvk + h, out=hi, where=ok)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xcv = x * cv
+        a1 = np.where(ok_u, (xcv - r) / cu, -big)
+        a2 = np.where(ok_u, (xcv + r) / cu, big)
+        lat_ok = np.where(ok_u, True, np.abs(x) <= r)
+        xcu = x * cu
+        t1 = np.where(ok_v, (0.0 - xcu) / cv, -big)
+        t2 = np.where(ok_v, (L - xcu) / cv, big)
+        t_ok = np.where(ok_v, True, (xcu >= 0) & (xcu <= L)) & (L > 0)
+        t_lo, t_hi = np.minimum(t1, t2), np.maximum(t1, t2)
+    band_lo = np.maximum(np.minimum(a1, a2), t_lo)
+    band_hi = np.minimum(np.maximum(a1, a2), t_hi)
+    band_ok = lat_ok & t_ok & (band_lo <= band_hi)
+    np.minimum(lo, band_lo, out=lo, where=band_ok)
+    np.maximum(hi, band_hi, out=hi, where=band_ok)
+    return lo, hi
+
+
+def _ref_crossing_rewards(  # type: ignore[no-untyped-def]
+    u_rows, grid, displacements, outcome_action, outcome_weight, n_actions, waypoints_uv, waypoint_values,
+    radius_m, segment_offsets=None, columns=None, pick=None,
+):
+    """``waypoint_crossing_rewards`` as it was in numpy (commit b8d9346); ``pick`` indexes its result."""
+    if pick is not None:
+        full = _ref_crossing_rewards(
+            u_rows, grid, displacements, outcome_action, outcome_weight, n_actions, waypoints_uv,
+            waypoint_values, radius_m, segment_offsets, columns,
+        )
+        return full[:, pick[0], pick[1]]
+    radii = np.atleast_1d(np.asarray(radius_m, dtype=float)).ravel()
+    rows = np.asarray(u_rows, dtype=np.int64)
+    nr, nc = rows.size, grid.n_cross
+    n_out = nc if columns is None else len(columns)
+    wps = np.asarray(waypoints_uv, dtype=float).reshape(-1, 2)
+    if wps.size == 0 or rows.size == 0 or len(displacements) == 0:
+        return np.zeros((n_actions, nr, n_out))
+    uc = grid.u_centres[rows]
+    du = displacements[:, 0]
+    c = grid.cell_m
+    e = du / c
+    fl = np.floor(e)
+    frac = e - fl
+    uw = wps[None, :, 0]
+    spans = (
+        (
+            np.searchsorted(uc, uw - ((fl + 1.0) * c)[:, None], side="left"),
+            np.searchsorted(uc, uw, side="left"),
+        ),
+        (np.searchsorted(uc, uw, side="left"), np.searchsorted(uc, uw - (fl * c)[:, None], side="left")),
+    )
+    ks, rs, ws, sg = [], [], [], []
+    for sign, (r_lo, r_hi) in zip((1.0, -1.0), spans, strict=True):
+        r_lo, r_hi = np.broadcast_arrays(r_lo, r_hi)
+        counts = np.maximum(r_hi - r_lo, 0).ravel()
+        total = int(counts.sum())
+        if total == 0:
+            continue
+        pair = np.repeat(np.arange(counts.size), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        kk, ww = np.divmod(pair, wps.shape[0])
+        ks.append(kk)
+        ws.append(ww)
+        rs.append(r_lo.ravel()[pair] + (np.arange(total) - first))
+        sg.append(np.full(total, sign))
+    if not ks:
+        return np.zeros((n_actions, nr, n_out))
+    k, w, r, sign = (np.concatenate(a) for a in (ks, ws, rs, sg))
+    x = wps[w, 0] - uc[r]
+    share = np.where(
+        sign > 0,
+        np.where(x <= fl[k] * c + 1e-9, 1.0, frac[k]),
+        np.where(x > (fl[k] + 1.0) * c + 1e-9, -1.0, -(1.0 - frac[k])),
+    )
+    paid = share != 0.0
+    k, w, r, x, share = k[paid], w[paid], r[paid], x[paid], share[paid]
+    vw = wps[w, 1]
+    val_all = outcome_weight[k] * share * waypoint_values[w] / radii.size
+    base_all = (outcome_action[k] * nr + r) * (nc + 1)
+    m_all = x.size
+    if segment_offsets is None:
+        lo, hi = _ref_capsule_interval(x, k, du, displacements[:, 1], radii)
+    else:
+        lo, hi = _ref_capsule_interval(x - segment_offsets[k, 0], k, du, displacements[:, 1], radii)
+        ov = segment_offsets[k, 1]
+        lo += ov
+        hi += ov
+    j_lo = np.ceil((vw - hi - grid.v0) / c - 0.5 - 1e-9)
+    j_hi = np.floor((vw - lo - grid.v0) / c - 0.5 + 1e-9)
+    j_lo = np.clip(j_lo, 0, nc).astype(np.int64)
+    j_hi = np.clip(j_hi, -1, nc - 1).astype(np.int64)
+    ok = (j_lo <= j_hi) & (lo <= hi)
+    if not np.any(ok):
+        return np.zeros((n_actions, nr, n_out))
+    base = np.broadcast_to(base_all, (radii.size, m_all))[ok]
+    val = np.broadcast_to(val_all, (radii.size, m_all))[ok]
+    j_lo, j_hi = j_lo[ok], j_hi[ok]
+    if columns is not None:
+        cols = np.asarray(columns, dtype=np.int64)
+        base = base // (nc + 1) * (n_out + 1)
+        j_lo = np.searchsorted(cols, j_lo, side="left")
+        j_hi = np.searchsorted(cols, j_hi, side="right") - 1
+        nc = n_out
+    n = n_actions * nr * (nc + 1)
+    diff = np.bincount(base + j_lo, weights=val, minlength=n) - np.bincount(
+        base + j_hi + 1, weights=val, minlength=n
+    )
+    out = np.cumsum(diff).reshape(n_actions, nr, nc + 1)
+    return out[..., :nc]
+
+
+def _shift_operator(basis, pb) -> sp.csr_matrix:  # type: ignore[no-untyped-def]
+    """The moves as the sparse operator the numpy backup used: rows ``(move, cell)``, padded columns."""
+    S = pb.interior.size
+    indptr, cols, vals, total = [np.zeros(1, np.int64)], [], [], 0
+    for m in range(basis.n_moves):
+        n = int(basis.move_n[m])
+        cols.append((pb.interior[:, None] + basis.move_off[m, :n][None, :]).ravel())
+        vals.append(np.broadcast_to(basis.move_w[m, :n][None, :], (S, n)).ravel())
+        indptr.append(total + np.arange(1, S + 1) * n)
+        total += S * n
+    shape = (basis.n_moves * S, pb.n_padded)
+    return sp.csr_matrix((np.concatenate(vals), np.concatenate(cols), np.concatenate(indptr)), shape=shape)
+
+
+def _ref_values_after_root(pb, lay, T_seq):  # type: ignore[no-untyped-def]
+    """``values_after_root`` as it was in numpy (commit 021f6b0)."""
+    g = pb.gamma
+    V = lay.terminal
+    inner_absorbing = lay.absorbing[pb.interior]
+    inner_terminal = lay.terminal[pb.interior]
+    for d in range(pb.horizon - 1, 0, -1):
+        W = lay.step_reward + g * V
+        T = float(T_seq[d])
+        sel, basis = pb.move_ops["deep" if d == 1 else "deeper"]
+        Y = (_shift_operator(basis, pb) @ W).reshape(basis.n_moves, -1)
+        coef = T * basis.w_nom + (1.0 - T) * basis.w_dev
+        q = T * lay.deep_rn[sel] + (1.0 - T) * lay.deep_rd[sel]
+        for k in range(coef.shape[1]):
+            q += coef[:, k, None] * Y[basis.idx[:, k]]
+        v_in = q.max(axis=0)
+        V = lay.terminal.copy()
+        V[pb.interior] = np.where(inner_absorbing, inner_terminal, v_in)
+    return lay.step_reward + g * V
+
+
+def _ref_root_q(pb, lay, cells, weights, T_seq):  # type: ignore[no-untyped-def]
+    """``qmdp_root_q`` as it was in numpy (commit b8d9346), on the full backup."""
+    W1 = _ref_values_after_root(pb, lay, T_seq)
+    grid = lay.grid
+    urows, rinv = np.unique(cells // pb.n_cross, return_inverse=True)
+    A = len(pb.profile.actions)
+    disp, row, weight = pb.root_outcomes
+    u_rows = grid.u_centres[urows]
+    L = pb.step_len_m
+    near = (lay.wps_uv[:, 0] > u_rows[0] - L - grid.cell_m) & (lay.wps_uv[:, 0] <= u_rows[-1] + L + grid.cell_m)
+    r_all = pb.crossing_rewards(
+        urows, grid, disp, row, weight, 2 * A, lay.wps_uv[near], lay.wp_values[near], at=(rinv, cells % pb.n_cross)
+    )
+    rn, rd = r_all[:A], r_all[A:]
+    p = pb.interior[cells]
+    wn = (W1[p[None, :, None] + pb.root_n_off[:, None, :]] * pb.root_n_w[:, None, :]).sum(-1)
+    wd = (W1[p[None, :, None] + pb.root_d_off[:, None, :]] * pb.root_d_w[:, None, :]).sum(-1)
+    T0 = float(T_seq[0])
+    q = T0 * (rn + wn) + (1.0 - T0) * (rd + wd)
+    q = np.where(lay.done[p][None, :], 0.0, q)
+    return q @ weights
+
+
+# ------------------------------------------------------------------------------ recorded inputs
+
+
+def _recorded_calls(vehicle: str, mission, steps: int, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    """The crossing-reward and backup calls of ``steps`` seeded MPSE decisions on the default grid."""
+    crossing, backups, roots = [], [], []
+    wcr, var, root = model.waypoint_crossing_rewards, mpse.values_after_root, mpse.qmdp_root_q
+
+    def rec_wcr(*a, **k):  # type: ignore[no-untyped-def]
+        crossing.append((a, k))
+        return wcr(*a, **k)
+
+    def rec_var(*a, **k):  # type: ignore[no-untyped-def]
+        backups.append((a, k))
+        return var(*a, **k)
+
+    def rec_root(*a):  # type: ignore[no-untyped-def]
+        roots.append(a)
+        return root(*a)
+
+    monkeypatch.setattr(problem, "waypoint_crossing_rewards", rec_wcr)
+    monkeypatch.setattr(mpse, "qmdp_root_q", rec_root)
+    monkeypatch.setattr(mpse, "values_after_root", rec_var)
+    profile = load_profile(vehicle)
+    rng = np.random.default_rng(3)
+    planner = MPSEPlanner()
+    planner.reset(mission, profile)
+    tm = TransitionModel.from_profile(profile)
+    sigma, step = profile.gps.sigma_m, profile.decision_step_s
+    scorer = MissionScorer(mission, profile.reward)
+    pos = np.array(mission.start, float)
+    belief = GridBelief.from_fix(tm, pos, sigma, profile.planner.extent_m, mission.leg_bearing(0))
+    for k in range(steps):
+        T_hat = float(np.clip(0.8 - 0.03 * k + rng.normal(0, 0.05), 0.0, 1.0))
+        d = planner.decide(belief, k * step, T_hat, scorer.progress, rng)
+        theta = float(np.clip(rng.normal(0.0, 0.4), -1.0, 1.0)) if rng.random() < 0.3 else 0.0
+        new = pos + d.speed_mps * step * np.array([math.cos(d.course_rad + theta), math.sin(d.course_rad + theta)])
+        scorer.step(*new)
+        pos = new
+        belief.predict(d.action_index, T_hat, d.reference_bearing_rad)
+        belief.update(pos + rng.normal(0.0, sigma, 2), sigma)
+    return crossing, backups, roots
+
+
+MISSIONS = {
+    "usv": lambda: track_mission(12, 10.0, 8.0, 80.0),
+    "turtlebot": lambda: corridor_mission(20.0, 6.0, 2.0, 4.0),
+}
+
+
+@pytest.mark.parametrize("vehicle", sorted(MISSIONS))
+def test_kernels_match_the_numpy_forms_on_recorded_decisions(vehicle: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    wcr, var, root = model.waypoint_crossing_rewards, mpse.values_after_root, mpse.qmdp_root_q
+    crossing, backups, roots = _recorded_calls(vehicle, MISSIONS[vehicle](), 12, monkeypatch)
+    with_columns = [(a[10] if len(a) > 10 else k.get("columns")) is not None for a, k in crossing]
+    assert any(with_columns) and not all(with_columns)  # the root's support columns, the layout's full rows
+    nonzero = 0
+    for a, k in crossing:
+        got, want = wcr(*a, **k), _ref_crossing_rewards(*a, **k)
+        assert got.shape == want.shape
+        assert np.array_equal(got, want)
+        nonzero += int(np.count_nonzero(got))
+    assert nonzero > 0  # some step earns a waypoint: the comparison is not of zeros
+    assert len(backups) == 12
+    for a, k in backups:
+        want = _ref_values_after_root(*a)
+        assert np.array_equal(var(*a), want)
+        # the root's cells only: the backups run on what they depend on, with the same values there
+        at = k["at"]
+        assert 0 < np.unique(at).size < a[0].n_padded
+        assert np.array_equal(var(*a, at=at)[at], want[at])
+    # the root's sums run in another order than numpy's (its pairwise sums, BLAS): equal to rounding
+    assert len(roots) == 12
+    for a in roots:
+        got, want = root(*a), _ref_root_q(*a)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+        assert int(np.argmax(got)) == int(np.argmax(want))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_crossing_kernel_matches_the_numpy_form_on_random_inputs(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    g = Grid(LegFrame(np.zeros(2), 0.3), -4.0, -8.0, 1.0, 14, 16)
+    K = 9
+    ang = rng.uniform(-1.7, 1.7, K)
+    ang[:2] = (0.0, math.pi / 2)  # a pure forward and a pure lateral move
+    L = rng.uniform(0.0, 12.0, K)
+    L[2] = 0.0  # a zero-length move
+    disp = np.stack([L * np.cos(ang), L * np.sin(ang)], -1)
+    act = rng.integers(0, 4, K)
+    wt = rng.random(K)
+    wps = np.stack([rng.uniform(-4, 15, 6), rng.uniform(-8, 8, 6)], -1)
+    vals = rng.uniform(1, 10, 6)
+    rows = np.sort(rng.choice(g.n_along, 9, replace=False))
+    radii = np.sort(rng.uniform(0.5, 4.0, 3))
+    offsets = rng.normal(0.0, 1.0, (K, 2))
+    cols = np.sort(rng.choice(g.n_cross, 5, replace=False))
+    pick = (rng.integers(0, rows.size, 11), rng.integers(0, cols.size, 11))
+    for extra in (
+        {}, {"segment_offsets": offsets}, {"columns": cols}, {"segment_offsets": offsets, "columns": cols},
+        {"columns": cols, "pick": pick}, {"segment_offsets": offsets, "columns": cols, "pick": pick},
+    ):
+        for r in (radii, float(radii[0])):
+            got = model.waypoint_crossing_rewards(rows, g, disp, act, wt, 4, wps, vals, r, **extra)
+            want = _ref_crossing_rewards(rows, g, disp, act, wt, 4, wps, vals, r, **extra)
+            assert np.array_equal(got, want), extra

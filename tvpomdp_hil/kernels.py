@@ -1,0 +1,311 @@
+"""Compiled inner loops of the planner's per-decision work (numba ``@njit(cache=True)``).
+
+Why compiled: the waypoint-crossing rewards and the backups' action mix are a few loops over
+(outcome, waypoint, row, radius) and (action, cell, move) whose numpy forms materialise every
+intermediate as a full array (a crossing list of ~10⁵ entries, gathered ``(A, S)`` copies per move)
+and run a dozen passes over each; as one loop each they touch every element once. Each kernel does
+the same arithmetic per element, in the same order, as the numpy expression it replaces, so the
+results are bit-identical (``tests/test_kernels.py`` keeps the numpy forms as references).
+
+Imported only by the functions that use it, so that a process that never plans (the SITL, a
+replay, ``--help``) does not pay numba's import. The first call in a fresh checkout compiles the
+kernels and writes them to numba's on-disk cache (``__pycache__`` next to this file, or numba's
+user cache directory when that is read-only); later processes load them from there.
+Pure: no I/O of its own, no clock, no random state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["backup_cells", "backup_max", "crossing_runs", "dilate_rows", "root_values", "row_hull"]
+
+_BIG = 1e12
+
+
+@njit(cache=True)
+def _capsule(x: float, r: float, du: float, dv: float, cu: float, cv: float, L: float, ok_u: bool, ok_v: bool):
+    """``(lo, hi)``: the ``y`` with ``(x, y)`` within ``r`` of the segment ``(0,0)→(du, dv)`` (lo > hi:
+    none); per element the arithmetic of :func:`tvpomdp_hil.model._capsule_interval`."""
+    r2 = r * r
+    h2 = r2 - x * x
+    if h2 >= 0:
+        h = math.sqrt(max(h2, 0.0))
+        lo, hi = -h, h
+    else:
+        lo, hi = np.inf, -np.inf
+    xd = x - du
+    h2 = r2 - xd * xd
+    if h2 >= 0:
+        h = math.sqrt(max(h2, 0.0))
+        lo = min(lo, dv - h)
+        hi = max(hi, dv + h)
+    xcv = x * cv
+    if ok_u:
+        a1 = (xcv - r) / cu
+        a2 = (xcv + r) / cu
+        lat_ok = True
+    else:
+        a1, a2 = -_BIG, _BIG
+        lat_ok = abs(x) <= r
+    xcu = x * cu
+    if ok_v:
+        t1 = (0.0 - xcu) / cv
+        t2 = (L - xcu) / cv
+        t_ok = L > 0
+    else:
+        t1, t2 = -_BIG, _BIG
+        t_ok = (xcu >= 0) and (xcu <= L) and (L > 0)
+    band_lo = max(min(a1, a2), min(t1, t2))
+    band_hi = min(max(a1, a2), max(t1, t2))
+    if lat_ok and t_ok and band_lo <= band_hi:
+        lo = min(lo, band_lo)
+        hi = max(hi, band_hi)
+    return lo, hi
+
+
+@njit(cache=True)
+def _count_below(a: np.ndarray, v: int, inclusive: bool) -> int:
+    """``searchsorted(a, v, side="right" if inclusive else "left")`` on a sorted int array."""
+    lo, hi = 0, a.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < v or (inclusive and a[mid] == v):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def crossing_runs(
+    uc: np.ndarray, du: np.ndarray, dv: np.ndarray, fl: np.ndarray, frac: np.ndarray,
+    cu: np.ndarray, cv: np.ndarray, L: np.ndarray, ok_u: np.ndarray, ok_v: np.ndarray,
+    wps: np.ndarray, wp_values: np.ndarray, weight: np.ndarray, action: np.ndarray,
+    radii: np.ndarray, seg_off: np.ndarray, v0: float, c: float, nc: int, n_actions: int,
+    columns: np.ndarray, pick_row: np.ndarray, pick_col: np.ndarray,
+) -> np.ndarray:
+    """The result of :func:`tvpomdp_hil.model.waypoint_crossing_rewards`, flat:
+    ``(n_actions · n_rows · n_out,)``, the running sum of the runs' starts and ends; or, with
+    ``pick_row``/``pick_col`` (positions in the rows and in the output columns; empty: all), only
+    those cells: ``(n_actions · n_pick,)``, action-major.
+
+    The rows whose move ``k`` can cross station ``u_w`` (``uc`` sorted): forward from
+    ``u_w − (fl+1)·c ≤ u_row < u_w``, backward (``fl < 0``) from ``u_w ≤ u_row < u_w − fl·c``, found by
+    bisection as ``searchsorted`` does. Crossings are visited radius by radius, forward then
+    backward, by outcome, waypoint and row, the order of the numpy form's flat batch, and added to
+    two accumulators (run starts, run ends) as its two ``bincount`` calls do. ``seg_off`` ``(K, 2)``
+    moves each segment for the radius test (zeros: none); ``columns`` (sorted, distinct; empty: every
+    column) cuts each run to those columns.
+    """
+    nr = uc.size
+    n_rad = radii.size
+    cut = columns.size > 0
+    n_out = columns.size if cut else nc
+    n = n_actions * nr * (n_out + 1)
+    starts = np.zeros(n)
+    ends = np.zeros(n)
+    touched = np.zeros(n_actions * nr, np.bool_)  # row blocks that any run starts or ends in
+    K, W = du.size, wps.shape[0]
+    spans = np.empty((2, 2, K, W), np.int64)
+    for w in range(W):
+        uw = wps[w, 0]
+        at_w = np.searchsorted(uc, uw)
+        for k in range(K):
+            spans[0, 0, k, w] = np.searchsorted(uc, uw - (fl[k] + 1.0) * c)
+            spans[0, 1, k, w] = at_w
+            spans[1, 0, k, w] = at_w
+            spans[1, 1, k, w] = np.searchsorted(uc, uw - fl[k] * c)
+    for i in range(n_rad):
+        r = radii[i]
+        for d in range(2):
+            forward = d == 0
+            for k in range(K):
+                for w in range(W):
+                    for row in range(spans[d, 0, k, w], spans[d, 1, k, w]):
+                        x = wps[w, 0] - uc[row]
+                        if forward:
+                            share = 1.0 if x <= fl[k] * c + 1e-9 else frac[k]
+                        else:
+                            share = -1.0 if x > (fl[k] + 1.0) * c + 1e-9 else -(1.0 - frac[k])
+                        if share == 0.0:
+                            continue
+                        lo, hi = _capsule(x - seg_off[k, 0], r, du[k], dv[k], cu[k], cv[k], L[k], ok_u[k], ok_v[k])
+                        lo += seg_off[k, 1]
+                        hi += seg_off[k, 1]
+                        vw = wps[w, 1]
+                        jl = math.ceil((vw - hi - v0) / c - 0.5 - 1e-9)
+                        jh = math.floor((vw - lo - v0) / c - 0.5 + 1e-9)
+                        j_lo = int(min(max(jl, 0.0), float(nc)))
+                        j_hi = int(min(max(jh, -1.0), float(nc - 1)))
+                        if not (j_lo <= j_hi and lo <= hi):
+                            continue
+                        val = weight[k] * share * wp_values[w] / n_rad
+                        base = (action[k] * nr + row) * (n_out + 1)
+                        if cut:
+                            j_lo = _count_below(columns, j_lo, False)
+                            j_hi = _count_below(columns, j_hi, True) - 1
+                        starts[base + j_lo] += val
+                        ends[base + j_hi + 1] += val
+                        touched[base // (n_out + 1)] = True
+    # every run closes inside its own row block, so one flat running sum fills them all; the spare
+    # column of each row (where its last runs end) is left out of the result. A block no run touches
+    # adds nothing: it holds the sum carried in (zero up to the rounding of the blocks before it)
+    row = np.empty(n_out)
+    n_pick = pick_row.size
+    if n_pick > 0:
+        out = np.empty(n_actions * n_pick)
+        at_row = [np.flatnonzero(pick_row == r) for r in range(nr)]
+    else:
+        out = np.empty(n_actions * nr * n_out)
+    acc = 0.0
+    for b in range(n_actions * nr):
+        if touched[b]:
+            i = b * (n_out + 1)
+            for j in range(n_out + 1):
+                acc += starts[i + j] - ends[i + j]
+                if j < n_out:
+                    row[j] = acc
+        else:
+            row[:] = acc
+        if n_pick > 0:
+            a, r = divmod(b, nr)
+            for p in at_row[r]:
+                out[a * n_pick + p] = row[pick_col[p]]
+        else:
+            out[b * n_out : (b + 1) * n_out] = row
+    return out
+
+
+@njit(cache=True)
+def backup_max(
+    W: np.ndarray, interior: np.ndarray, cells: np.ndarray, move_off: np.ndarray, move_w: np.ndarray,
+    move_n: np.ndarray, idx: np.ndarray, coef: np.ndarray, rn: np.ndarray, rd: np.ndarray, rows: np.ndarray,
+    T: float,
+) -> np.ndarray:
+    """One backup's best action at the interior cells ``cells`` (sorted), ``(len(cells),)``:
+    ``max_a [T·rn[rows[a], s] + (1−T)·rd[rows[a], s] + Σ_k coef[a,k]·Y[idx[a,k], s]]`` with ``Y[m, s]``
+    move ``m``'s gather ``Σ_e move_w[m,e]·W[interior[s] + move_off[m,e]]`` from the padded values ``W``.
+    Each sum is formed term by term in the order of the sparse product and the numpy mix it
+    replaces (``tests/test_kernels.py``)."""
+    M = move_off.shape[0]
+    n = cells.size
+    Y = np.zeros((M, n))
+    # by runs of cells consecutive in the window's row (consecutive padded cells too), entry by entry,
+    # so that the innermost loop runs over contiguous memory
+    t0 = 0
+    while t0 < n:
+        t1 = t0 + 1
+        while t1 < n and cells[t1] == cells[t1 - 1] + 1 and interior[cells[t1]] == interior[cells[t1 - 1]] + 1:
+            t1 += 1
+        b = interior[cells[t0]]
+        for m in range(M):
+            ym = Y[m]
+            for e in range(move_n[m]):
+                w, o = move_w[m, e], b + move_off[m, e]
+                for j in range(t1 - t0):
+                    ym[t0 + j] += w * W[o + j]
+        t0 = t1
+    A, K = idx.shape
+    out = np.empty(n)
+    q = np.empty(n)
+    tc = 1.0 - T
+    for a in range(A):
+        ra = rows[a]
+        for t in range(n):
+            q[t] = T * rn[ra, cells[t]] + tc * rd[ra, cells[t]]
+        for k in range(K):
+            ck = coef[a, k]
+            yk = Y[idx[a, k]]
+            for t in range(n):
+                q[t] += ck * yk[t]
+        if a == 0:
+            out[:] = q
+        else:
+            for t in range(n):
+                out[t] = max(out[t], q[t])
+    return out
+
+
+EMPTY = 1 << 40  # an empty row's interval: [EMPTY, -EMPTY]
+
+
+@njit(cache=True)
+def row_hull(at: np.ndarray, pw: int, ph: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of a padded grid (``ph`` rows of ``pw``), the least and greatest column among the flat
+    cells ``at``; ``[EMPTY, -EMPTY]`` for a row without any."""
+    lo = np.full(ph, EMPTY)
+    hi = np.full(ph, -EMPTY)
+    for x in at:
+        r, c = divmod(x, pw)
+        lo[r] = min(lo[r], c)
+        hi[r] = max(hi[r], c)
+    return lo, hi
+
+
+@njit(cache=True)
+def dilate_rows(lo: np.ndarray, hi: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row intervals grown by a move reach (rows ``(di, dj_min, dj_max)``): per row, the hull of every
+    cell a move from a cell of the intervals lands on (rows outside the grid dropped)."""
+    ph = lo.size
+    new_lo = np.full(ph, EMPTY)
+    new_hi = np.full(ph, -EMPTY)
+    for r in range(ph):
+        if lo[r] > hi[r]:
+            continue
+        for i in range(reach.shape[0]):
+            t = r + reach[i, 0]
+            if 0 <= t < ph:
+                new_lo[t] = min(new_lo[t], lo[r] + reach[i, 1])
+                new_hi[t] = max(new_hi[t], hi[r] + reach[i, 2])
+    return new_lo, new_hi
+
+
+@njit(cache=True)
+def backup_cells(lo: np.ndarray, hi: np.ndarray, margin: int, na: int, nc: int, skip: np.ndarray) -> np.ndarray:
+    """The interior cells (flat ``i·nc + j``, increasing) inside the padded row intervals ``[lo, hi]``
+    and not ``skip`` (flat over the interior), for a window of ``na × nc`` inside a margin."""
+    out = np.empty(na * nc, np.int64)
+    n = 0
+    for i in range(na):
+        r = i + margin
+        j0 = max(lo[r] - margin, 0)
+        j1 = min(hi[r] - margin, nc - 1)
+        for j in range(j0, j1 + 1):
+            s = i * nc + j
+            if not skip[s]:
+                out[n] = s
+                n += 1
+    return out[:n]
+
+
+@njit(cache=True)
+def root_values(
+    W1: np.ndarray, p: np.ndarray, n_off: np.ndarray, n_w: np.ndarray, d_off: np.ndarray, d_w: np.ndarray,
+    rn: np.ndarray, rd: np.ndarray, T0: float, done: np.ndarray, weights: np.ndarray,
+) -> np.ndarray:
+    """QMDP's root value of every action, ``(A,)``: ``Σ_k weights[k] · [T0·(rn[a,k] + Σ_e n_w[a,e]·W1[p[k] +
+    n_off[a,e]]) + (1−T0)·(rd[a,k] + Σ_e d_w[a,e]·W1[p[k] + d_off[a,e]])]`` over the support cells ``p``
+    (padded flat), a cell that is ``done`` adding 0. The stencils' zero-weight padding adds 0."""
+    A = n_off.shape[0]
+    K = p.size
+    out = np.zeros(A)
+    tc = 1.0 - T0
+    for a in range(A):
+        acc = 0.0
+        for k in range(K):
+            if done[k]:
+                continue
+            b = p[k]
+            wn = 0.0
+            for e in range(n_off.shape[1]):
+                wn += n_w[a, e] * W1[b + n_off[a, e]]
+            wd = 0.0
+            for e in range(d_off.shape[1]):
+                wd += d_w[a, e] * W1[b + d_off[a, e]]
+            acc += (T0 * (rn[a, k] + wn) + tc * (rd[a, k] + wd)) * weights[k]
+        out[a] = acc
+    return out
