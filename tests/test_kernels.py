@@ -18,6 +18,7 @@ from tvpomdp_hil.belief import GridBelief
 from tvpomdp_hil.missions import corridor_mission, track_mission
 from tvpomdp_hil.model import Grid, LegFrame, TransitionModel
 from tvpomdp_hil.planning import MPSEPlanner
+from tvpomdp_hil.planning.baselines import TAPBVIPlanner
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.progress import MissionScorer
 
@@ -320,3 +321,100 @@ def test_crossing_kernel_matches_the_numpy_form_on_random_inputs(seed: int) -> N
             got = model.waypoint_crossing_rewards(rows, g, disp, act, wt, 4, wps, vals, r, **extra)
             want = _ref_crossing_rewards(rows, g, disp, act, wt, 4, wps, vals, r, **extra)
             assert np.array_equal(got, want), extra
+
+
+# ------------------------------------------------------------------------------ TA-PBVI
+
+
+class _NumpyTAPBVI(TAPBVIPlanner):
+    """TA-PBVI with its belief push, observation scores and observed value as they were in numpy
+    (commit 48182d0)."""
+
+    def _push(self, b, a, T, live):  # type: ignore[no-untyped-def]
+        src = np.flatnonzero(b * live)
+        out = b * ~live
+        for off, w, n, scale in ((self.n_off, self.n_w, self.n_cnt, T), (self.d_off, self.d_w, self.d_cnt, 1.0 - T)):
+            if scale == 0.0:
+                continue
+            k = int(n[a])
+            idx = src[:, None] + off[a, :k][None, :]
+            vals = (b[src][:, None] * (scale * w[a, :k])[None, :]).ravel()
+            out += np.bincount(idx.ravel(), weights=vals, minlength=self.P)
+        return out
+
+    def _obs_scores(self, pred, G):  # type: ignore[no-untyped-def]
+        x = np.flatnonzero(pred)
+        o = np.clip(x[:, None] + self.obs_off[None, :], 0, self.P - 1).ravel()
+        w = (pred[x][:, None] * self.obs_w[None, :]).ravel()
+        obs = np.flatnonzero(np.bincount(o, weights=w, minlength=self.P))
+        n_o = obs.size
+        pos = np.full(self.P, n_o, np.int64)
+        pos[obs] = np.arange(n_o)
+        J = G.shape[0]
+        gw = np.repeat(G[:, x], self.obs_off.size, axis=1) * w[None, :]
+        bins = (np.arange(J)[:, None] * (n_o + 1) + pos[o][None, :]).ravel()
+        scores = np.bincount(bins, weights=gw.ravel(), minlength=J * (n_o + 1)).reshape(J, n_o + 1)
+        return obs, scores[:, :n_o]
+
+    def _point_alpha(self, ctx, b, r, T, G_next):  # type: ignore[no-untyped-def]
+        lay = ctx.lay
+        pred = self._push(b, int(self.deep[r]), T, ctx.live)
+        obs, scores = self._obs_scores(pred, G_next)
+        best = np.zeros(self.P, np.int64)
+        best[obs] = np.argmax(scores, axis=0)
+        Z = G_next[0].copy()
+        near = np.unique((obs[:, None] - self.obs_off[None, :]).ravel())
+        near = near[(near >= 0) & (near < self.P)]
+        near = near[ctx.live[near]]
+        o_near = np.clip(near[:, None] + self.obs_off[None, :], 0, self.P - 1)
+        Z[near] = (self.obs_w[None, :] * G_next[best[o_near], near[:, None]]).sum(axis=1)
+        Zp = np.where(ctx.live, Z, ctx.value_at_rest)
+        cells = self.interior
+        Y = lay.step_reward + self.gamma * Zp
+        alpha = ctx.value_at_rest.copy()
+        inner = T * (lay.deep_rn[r] + self.N_ops[r] @ Y) + (1.0 - T) * (lay.deep_rd[r] + self.D_ops[r] @ Y)
+        alpha[cells] = np.where(ctx.live[cells], inner, alpha[cells])
+        return alpha
+
+
+def _pbvi_q(planner: TAPBVIPlanner, vehicle: str, mission, steps: int) -> list[np.ndarray]:  # type: ignore[no-untyped-def]
+    """Every action's value at ``steps`` seeded TA-PBVI decisions of a loop that follows them."""
+    profile = load_profile(vehicle)
+    rng = np.random.default_rng(5)
+    planner.reset(mission, profile)
+    tm = TransitionModel.from_profile(profile)
+    sigma, step = profile.gps.sigma_m, profile.decision_step_s
+    scorer = MissionScorer(mission, profile.reward)
+    pos = np.array(mission.start, float)
+    belief = GridBelief.from_fix(tm, pos, sigma, profile.planner.extent_m, mission.leg_bearing(0))
+    out = []
+    for k in range(steps):
+        T_hat = float(np.clip(0.7 - 0.04 * k, 0.0, 1.0))
+        d = planner.decide(belief, k * step, T_hat, scorer.progress, rng)
+        out.append(np.asarray(d.q_values))
+        new = pos + d.speed_mps * step * np.array([math.cos(d.course_rad), math.sin(d.course_rad)])
+        scorer.step(*new)
+        pos = new
+        belief.predict(d.action_index, T_hat, d.reference_bearing_rad)
+        belief.update(pos + rng.normal(0.0, sigma, 2), sigma)
+    return out
+
+
+@pytest.mark.parametrize("vehicle", sorted(MISSIONS))
+def test_ta_pbvi_kernels_match_the_numpy_forms(vehicle: str) -> None:
+    got = _pbvi_q(TAPBVIPlanner(), vehicle, MISSIONS[vehicle](), 5)
+    want = _pbvi_q(_NumpyTAPBVI(), vehicle, MISSIONS[vehicle](), 5)
+    assert len(got) == 5 and all(np.isfinite(q).all() for q in got)
+    assert len({round(float(q.max()), 9) for q in got}) > 1  # the decisions differ: not one fixed answer
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+
+
+@pytest.mark.parametrize("n", [1, 5, 8, 9, 16, 49, 128, 129, 300, 1000])
+def test_pairwise_sum_is_numpys(n: int) -> None:
+    from tvpomdp_hil.kernels import _pairwise_sum
+
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        a = rng.normal(0.0, 1.0, n) * 10.0 ** rng.integers(-3, 4, n)
+        assert _pairwise_sum(a, 0, n) == np.ascontiguousarray(np.broadcast_to(a, (2, n))).sum(axis=1)[0]

@@ -21,7 +21,10 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["backup_cells", "backup_max", "crossing_runs", "dilate_rows", "root_values", "row_hull"]
+__all__ = [
+    "backup_cells", "backup_max", "crossing_runs", "dilate_rows", "observation_scores", "observed_value", "push_mass",
+    "root_values", "row_hull",
+]
 
 _BIG = 1e12
 
@@ -309,3 +312,153 @@ def root_values(
             acc += (T0 * (rn[a, k] + wn) + tc * (rd[a, k] + wd)) * weights[k]
         out[a] = acc
     return out
+
+
+@njit(cache=True)
+def push_mass(
+    b: np.ndarray, live: np.ndarray, n_off: np.ndarray, n_w: np.ndarray, n_cnt: np.ndarray, d_off: np.ndarray,
+    d_w: np.ndarray, d_cnt: np.ndarray, a: int, T: float,
+) -> np.ndarray:
+    """TA-PBVI's push of the padded belief ``b`` by action ``a`` under ``T``: the live cells' mass moved
+    by the nominal kernel (share ``T``) and the deviated one (``1 − T``), the rest left in place. Each
+    kernel's moved mass is summed in a zero array first, cell by cell and entry by entry (the order
+    of the ``bincount`` it replaces), then added."""
+    P = b.size
+    out = np.empty(P)
+    n_src = 0
+    src = np.empty(P, np.int64)
+    for i in range(P):
+        out[i] = b[i] * (0.0 if live[i] else 1.0)
+        if live[i] and b[i] != 0.0:
+            src[n_src] = i
+            n_src += 1
+    for kind in range(2):
+        scale = T if kind == 0 else 1.0 - T
+        if scale == 0.0:
+            continue
+        off = n_off if kind == 0 else d_off
+        w = n_w if kind == 0 else d_w
+        k = n_cnt[a] if kind == 0 else d_cnt[a]
+        sw = np.empty(k)
+        for e in range(k):
+            sw[e] = scale * w[a, e]
+        moved = np.zeros(P)
+        for t in range(n_src):
+            s = src[t]
+            for e in range(k):
+                moved[s + off[a, e]] += b[s] * sw[e]
+        for i in range(P):
+            out[i] += moved[i]
+    return out
+
+
+@njit(cache=True)
+def observation_scores(
+    pred: np.ndarray, G: np.ndarray, obs_off: np.ndarray, obs_w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The observations reachable from the predicted padded belief ``pred`` (a fix's cell ``s' + off``,
+    clipped to the grid) and ``P(o)·b^{a,o}·α_j`` for each row ``j`` of ``G``: ``(n_o,)``, ``(J, n_o)``;
+    each sum over cells and stencil entries in that order (the ``bincount`` order it replaces)."""
+    P = pred.size
+    J = G.shape[0]
+    total = np.zeros(P)
+    acc = np.zeros((J, P))
+    for x in range(P):
+        px = pred[x]
+        if px == 0.0:
+            continue
+        for e in range(obs_off.size):
+            o = min(max(x + obs_off[e], 0), P - 1)
+            w = px * obs_w[e]
+            total[o] += w
+            for j in range(J):
+                acc[j, o] += G[j, x] * w
+    obs = np.flatnonzero(total)
+    scores = np.empty((J, obs.size))
+    for j in range(J):
+        for i in range(obs.size):
+            scores[j, i] = acc[j, obs[i]]
+    return obs, scores
+
+
+@njit(cache=True)
+def _block_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise sum of ``a[lo:lo+n]`` for ``n ≤ 128``: 8 partial sums, then the remainder."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r = a[lo : lo + 8].copy()
+    i = 8
+    while i < n - (n % 8):
+        for j in range(8):
+            r[j] += a[lo + i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise sum of ``a[lo:lo+n]``: blocks of up to 128 (:func:`_block_sum`), halves (rounded
+    down to a multiple of 8) above, added left + right. The halving runs on an explicit stack
+    (numba's cache does not keep self-recursive functions reliably)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    t_lo = np.empty(128, np.int64)
+    t_n = np.empty(128, np.int64)
+    t_join = np.zeros(128, np.bool_)
+    results = np.empty(128)
+    top, n_res = 0, 0
+    t_lo[0], t_n[0] = lo, n
+    top = 1
+    while top > 0:
+        top -= 1
+        start, m, join = t_lo[top], t_n[top], t_join[top]
+        if join:
+            right = results[n_res - 1]
+            left = results[n_res - 2]
+            n_res -= 2
+            results[n_res] = left + right
+            n_res += 1
+        elif m <= 128:
+            results[n_res] = _block_sum(a, start, m)
+            n_res += 1
+        else:
+            m2 = m // 2
+            m2 -= m2 % 8
+            t_lo[top], t_n[top], t_join[top] = start, m, True
+            t_lo[top + 1], t_n[top + 1], t_join[top + 1] = start + m2, m - m2, False
+            t_lo[top + 2], t_n[top + 2], t_join[top + 2] = start, m2, False
+            top += 3
+    return results[0]
+
+
+@njit(cache=True)
+def observed_value(
+    G: np.ndarray, best: np.ndarray, obs: np.ndarray, obs_off: np.ndarray, obs_w: np.ndarray, live: np.ndarray
+) -> np.ndarray:
+    """TA-PBVI's ``Z(s') = Σ_e obs_w[e]·G[best[o_e], s']`` (``o_e = s' + obs_off[e]`` clipped to the grid)
+    at the live cells from which a reached observation ``obs`` is observable, ``G[0]`` elsewhere; each
+    sum as numpy's ``sum(axis=1)`` forms it (its pairwise sum, :func:`_pairwise_sum`)."""
+    P = G.shape[1]
+    Z = G[0].copy()
+    near = np.zeros(P, np.bool_)
+    for o in obs:
+        for e in range(obs_off.size):
+            s = o - obs_off[e]
+            if 0 <= s < P and live[s]:
+                near[s] = True
+    n = obs_off.size
+    terms = np.empty(n)
+    for s in range(P):
+        if not near[s]:
+            continue
+        for e in range(n):
+            terms[e] = obs_w[e] * G[best[min(max(s + obs_off[e], 0), P - 1)], s]
+        Z[s] = _pairwise_sum(terms, 0, n)
+    return Z

@@ -392,37 +392,17 @@ class TAPBVIPlanner(_GridPlanning):
 
     def _push(self, b: np.ndarray, a: int, T: float, live: np.ndarray) -> np.ndarray:
         """Mass of ``b`` after action ``a`` (profile index) under ``T``; absorbed mass stays put."""
-        src = np.flatnonzero(b * live)
-        out = b * ~live
-        for off, w, n, scale in (
-            (self.n_off, self.n_w, self.n_cnt, T),
-            (self.d_off, self.d_w, self.d_cnt, 1.0 - T),
-        ):
-            if scale == 0.0:
-                continue
-            k = int(n[a])
-            idx = src[:, None] + off[a, :k][None, :]
-            vals = (b[src][:, None] * (scale * w[a, :k])[None, :]).ravel()
-            out += np.bincount(idx.ravel(), weights=vals, minlength=self.P)
-        return out
+        from ..kernels import push_mass  # compiled (see there why); numba imported on first use
+
+        return push_mass(
+            b, live, self.n_off, self.n_w, self.n_cnt, self.d_off, self.d_w, self.d_cnt, int(a), float(T)
+        )
 
     def _obs_scores(self, pred: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Observations reachable from ``pred`` and ``P(o)·b^{a,o}·α_j`` for each alpha ``j``: ``(n_o,)``, ``(J, n_o)``."""
-        x = np.flatnonzero(pred)
-        o = np.clip(x[:, None] + self.obs_off[None, :], 0, self.P - 1).ravel()
-        w = (pred[x][:, None] * self.obs_w[None, :]).ravel()
-        obs = np.flatnonzero(np.bincount(o, weights=w, minlength=self.P))
-        # one bincount for every alpha over the reached observations only (bin ``j·(n_o+1) + o``; an
-        # observation of zero total weight goes to the spare last bin): per bin the same terms in the
-        # same order as one bincount per alpha, without ``J`` passes over the padded grid
-        n_o = obs.size
-        pos = np.full(self.P, n_o, np.int64)
-        pos[obs] = np.arange(n_o)
-        J = G.shape[0]
-        gw = np.repeat(G[:, x], self.obs_off.size, axis=1) * w[None, :]  # (J, n·n_off)
-        bins = (np.arange(J)[:, None] * (n_o + 1) + pos[o][None, :]).ravel()
-        scores = np.bincount(bins, weights=gw.ravel(), minlength=J * (n_o + 1)).reshape(J, n_o + 1)
-        return obs, scores[:, :n_o]
+        from ..kernels import observation_scores  # compiled (see there why)
+
+        return observation_scores(pred, np.ascontiguousarray(G, dtype=float), self.obs_off, self.obs_w)
 
     def _successor(self, pred: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A posterior ``b^{a,o}`` for one observation simulated from ``pred``."""
@@ -436,18 +416,15 @@ class TAPBVIPlanner(_GridPlanning):
 
     def _point_alpha(self, ctx: _Context, b: np.ndarray, r: int, T: float, G_next: np.ndarray) -> np.ndarray:
         """The backed-up vector of deep-set row ``r`` at point ``b``: ``R + T_k-mixed kernel of (r_step + γ Z)``."""
+        from ..kernels import observed_value  # compiled (see there why)
+
         lay = ctx.lay
         pred = self._push(b, int(self.deep[r]), T, ctx.live)
         obs, scores = self._obs_scores(pred, G_next)
         best = np.zeros(self.P, np.int64)  # unreached observations: the default-policy vector (row 0)
         best[obs] = np.argmax(scores, axis=0)
         # Z(s') = Σ_o O(o|s') α_{best(o)}(s'): row 0 except for cells from which a reached o is observable
-        Z = G_next[0].copy()
-        near = np.unique((obs[:, None] - self.obs_off[None, :]).ravel())
-        near = near[(near >= 0) & (near < self.P)]
-        near = near[ctx.live[near]]
-        o_near = np.clip(near[:, None] + self.obs_off[None, :], 0, self.P - 1)
-        Z[near] = (self.obs_w[None, :] * G_next[best[o_near], near[:, None]]).sum(axis=1)
+        Z = observed_value(G_next, best, obs, self.obs_off, self.obs_w, ctx.live)
         Zp = np.where(ctx.live, Z, ctx.value_at_rest)
         cells = self.interior
         Y = lay.step_reward + self.gamma * Zp
