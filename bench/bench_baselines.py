@@ -76,13 +76,16 @@ def run_vehicle(vehicle: str, name: str, calls: int, seed: int, budget_s: float)
             belief.predict(d.action_index, T_hat, d.reference_bearing_rad)
             belief.update_fixes(pos + rng.normal(0.0, sigma, (5, 2)), sigma)
             t_s += step
-    dm = np.array(decide_ms)
+    # the run's first decision apart: in a fresh process it imports numba and loads (or, without the
+    # on-disk cache, compiles) the compiled kernels
+    dm, cm = np.array(decide_ms[1:] or decide_ms), np.array(cpu_ms[1:] or cpu_ms)
     return {
+        "first": float(decide_ms[0]),
         "p50": float(np.percentile(dm, 50)),
         "p99": float(np.percentile(dm, 99)),
         "max": float(dm.max()),
-        "cpu_p50": float(np.percentile(cpu_ms, 50)),
-        "cpu_p99": float(np.percentile(cpu_ms, 99)),
+        "cpu_p50": float(np.percentile(cm, 50)),
+        "cpu_p99": float(np.percentile(cm, 99)),
         "calls": float(dm.size),
         "reached": float(scorer.progress.waypoints_reached),
     }
@@ -136,14 +139,14 @@ def main() -> None:
     args = ap.parse_args()
     print(
         f"{'vehicle':10s} {'planner':10s} {'calls':>5s} {'p50':>9s} {'p99':>9s} {'max':>9s}"
-        f" {'cpu p50':>9s} {'cpu p99':>9s}"
+        f" {'cpu p50':>9s} {'cpu p99':>9s} {'first':>9s}"
     )
     for v in args.vehicle or ["usv", "turtlebot"]:
         for name in args.planner or ["dt-pomdp", "ta-pbvi", "ta-despot"]:
             r = run_vehicle(v, name, args.calls, args.seed, args.budget_ms / 1e3)
             print(
                 f"{v:10s} {name:10s} {int(r['calls']):5d} {r['p50']:7.1f}ms {r['p99']:7.1f}ms {r['max']:7.1f}ms"
-                f" {r['cpu_p50']:7.1f}ms {r['cpu_p99']:7.1f}ms"
+                f" {r['cpu_p50']:7.1f}ms {r['cpu_p99']:7.1f}ms {r['first']:7.1f}ms"
             )
     if not args.no_tiger:
         tiger_figures(args.tiger_episodes, args.seed)

@@ -7,8 +7,10 @@ deviated moves drawn per step, GPS fixes with the profile's ``σ``) and times ea
 
 Prints, per vehicle: ``decide`` latency p50/p99/max (ms, wall clock) and the CPU time of the same
 calls (ms, ``process_time``: what the call costs when it is not preempted, a fairer figure on a
-shared machine), and the belief's predict (µs per step) and update (µs per fix). Also the load
-average, for context. Not a test; the budget is p50 ≤ 10 ms, p99 ≤ 50 ms for the USV.
+shared machine), and the belief's predict (µs per step) and update (µs per fix). The run's first
+decision is left out of those and shown apart (``first``, wall): in a fresh process it imports numba
+and loads the compiled kernels from numba's on-disk cache (or compiles them, without one). Also the
+load average, for context. Not a test; the target is p50 ≤ 2 ms, p99 ≤ 10 ms.
 """
 
 from __future__ import annotations
@@ -80,14 +82,17 @@ def run(vehicle: str, calls: int, seed: int) -> dict[str, float]:
                 belief.update(z, sigma)
                 update_us.append((time.perf_counter() - t0) * 1e6)
             t_s += step
-    dm = np.array(decide_ms)
+    # the run's first decision apart: in a fresh process it imports numba and loads (or, without the
+    # on-disk cache, compiles) the compiled kernels
+    dm, cm = np.array(decide_ms[1:] or decide_ms), np.array(decide_cpu_ms[1:] or decide_cpu_ms)
     return {
         "reset_ms": reset_ms,
+        "first_ms": float(decide_ms[0]),
         "decide_p50_ms": float(np.percentile(dm, 50)),
         "decide_p99_ms": float(np.percentile(dm, 99)),
         "decide_max_ms": float(dm.max()),
-        "cpu_p50_ms": float(np.percentile(decide_cpu_ms, 50)),
-        "cpu_p99_ms": float(np.percentile(decide_cpu_ms, 99)),
+        "cpu_p50_ms": float(np.percentile(cm, 50)),
+        "cpu_p99_ms": float(np.percentile(cm, 99)),
         "predict_p50_us": float(np.percentile(predict_us, 50)),
         "update_p50_us": float(np.percentile(update_us, 50)),
         "update_p99_us": float(np.percentile(update_us, 99)),
@@ -108,6 +113,7 @@ def main() -> None:
     print(
         f"{'vehicle':10s} {'actions':>7s} {'calls':>5s} {'wall p50':>9s} {'p99':>8s} {'max':>8s}"
         f" {'cpu p50':>8s} {'cpu p99':>8s} {'predict':>9s} {'update/fix':>10s} {'upd p99':>9s} {'reset':>7s}"
+        f" {'first':>7s}"
     )
     for v in args.vehicle or ["usv", "turtlebot"]:
         r = run(v, args.calls, args.seed)
@@ -115,6 +121,7 @@ def main() -> None:
             f"{v:10s} {int(r['actions']):7d} {int(r['calls']):5d} {r['decide_p50_ms']:7.2f}ms {r['decide_p99_ms']:6.2f}ms"
             f" {r['decide_max_ms']:6.1f}ms {r['cpu_p50_ms']:6.2f}ms {r['cpu_p99_ms']:6.2f}ms"
             f" {r['predict_p50_us']:7.0f}µs {r['update_p50_us']:8.1f}µs {r['update_p99_us']:7.1f}µs {r['reset_ms']:5.0f}ms"
+            f" {r['first_ms']:5.0f}ms"
         )
 
 
