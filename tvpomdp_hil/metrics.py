@@ -216,6 +216,7 @@ def mission_to_metadata(mission: Mission) -> dict[str, Any]:
         "corridor_centerline": None if mission.corridor_centerline is None else mission.corridor_centerline.tolist(),
         "corridor_half_width_m": mission.corridor_half_width_m,
         "value_to_go": mission.value_to_go,
+        "skip_missed": mission.skip_missed,
     }
 
 
@@ -231,6 +232,14 @@ def mission_from_metadata(meta: dict[str, Any]) -> Mission:
         None if cl is None else np.asarray(cl, dtype=float),
         float(arr(meta.get("corridor_half_width_m", 0.0))),
         str(meta.get("value_to_go", "centreline")),
+        _flag(arr(meta.get("skip_missed", False)), "skip_missed"),  # absent in logs before the option: False
     )
+
+
+def _flag(v: Any, name: str) -> bool:
+    """A boolean of the mission metadata; anything else is a corrupt log, named."""
+    if isinstance(v, bool):
+        return v
+    raise ValueError(f"mission metadata {name} must be true or false, got {v!r}")
 
 

@@ -1,6 +1,8 @@
 """Missions in the local ENU frame (metres): the paper's built-in ones, generated deterministically.
 
-- ``track``: the USV's ordered waypoints (150 in the paper) along a sinuous line, then a final goal.
+- ``track``: the USV's ordered waypoints (150 in the paper) along a sinuous line, then a final goal;
+  ``skip_missed`` forfeits a waypoint once its station is crossed without reaching it
+  (:class:`Mission`).
 - ``corridor``: the rover's start → goal run inside a safe corridor ``H_safe`` of given width around
   a centreline (``shape``: one S-bend, a zig-zag of straight legs, or a meander of semicircles);
   everything else is ``H_unsafe``. ``value_to_go`` says what the rover planner steers by: the path
@@ -32,6 +34,11 @@ class Mission:
     # the rover planner's distance-to-go in a corridor: "centreline" (path length along the guidance
     # waypoints) or "geodesic" (shortest route through H_safe, planning/geodesic.py)
     value_to_go: str = "centreline"
+    # the scoring rule for a waypoint passed without being reached: False (the default), missed only
+    # once the vehicle is past it by more than the reach radius (until then the controller turns back
+    # to it); True, forfeited as soon as its station is crossed ("in order" as increasing index: never
+    # turned back to, later ones still count). The goal is never skipped.
+    skip_missed: bool = False
 
     def __post_init__(self) -> None:
         if self.value_to_go not in VALUE_TO_GO:
@@ -116,12 +123,14 @@ def check_flyable(
         prev = w
 
 
-def track_mission(count: int, spacing_m: float, amplitude_m: float, wavelength_m: float) -> Mission:
+def track_mission(
+    count: int, spacing_m: float, amplitude_m: float, wavelength_m: float, skip_missed: bool = False
+) -> Mission:
     """``count`` waypoints ``spacing_m`` apart in east along ``north = A sin(2π east / λ)``, then a goal."""
     east = spacing_m * np.arange(1, count + 2)
     north = amplitude_m * np.sin(2.0 * np.pi * east / wavelength_m)
     wps = np.column_stack([east, north])
-    return Mission("track", wps, np.zeros(2))
+    return Mission("track", wps, np.zeros(2), skip_missed=skip_missed)
 
 
 def corridor_mission(length_m: float, width_m: float, bend_m: float, waypoint_spacing_m: float) -> Mission:
@@ -193,12 +202,13 @@ def meander_corridor_mission(
 def mission_from_table(tbl: Table) -> Mission:
     kind = tbl.string("kind", choices=("track", "corridor"))
     if kind == "track":
-        tbl.reject_unknown(["kind", "waypoints", "spacing_m", "amplitude_m", "wavelength_m"])
+        tbl.reject_unknown(["kind", "waypoints", "spacing_m", "amplitude_m", "wavelength_m", "skip_missed"])
         return track_mission(
             tbl.integer("waypoints", lo=1, hi=10000),
             tbl.number("spacing_m", lo=0.5, hi=10000.0),
             tbl.number("amplitude_m", 0.0, lo=0.0),
             tbl.number("wavelength_m", 1000.0, lo=1.0),
+            tbl.boolean("skip_missed", False),
         )
     tbl.reject_unknown(
         ["kind", "length_m", "width_m", "bend_m", "waypoint_spacing_m", "shape", "legs", "value_to_go"]

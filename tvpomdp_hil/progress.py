@@ -7,7 +7,9 @@ incurred" mean the same thing everywhere:
 - waypoints are taken in order; the next one counts as *reached* when a position comes within
   ``radius_m`` of it (+``reward.waypoint``), and as *missed* once the vehicle has passed it — its
   along-leg coordinate is beyond the waypoint by more than ``radius_m`` — so a vehicle blown off the
-  track moves on instead of circling back (the paper's "marked with x");
+  track moves on instead of circling back (the paper's "marked with x"); on a mission with
+  ``skip_missed`` it is missed as soon as its station is crossed (along-leg coordinate beyond the
+  waypoint), so there is no band in which the controller turns back to it;
 - the last waypoint is the goal (+``reward.goal``), which ends the mission;
 - each decision step costs ``reward.safe_step`` inside ``H_safe`` and ``reward.unsafe_step`` outside
   it (the rover's cost; zero for the USV).
@@ -127,7 +129,7 @@ class MissionScorer:
         if length == 0.0:
             return False
         along = ((east_m - ax) * dx + (north_m - ay) * dy) / length
-        return along > length + self.reward.radius_m
+        return along > length + (0.0 if self.mission.skip_missed else self.reward.radius_m)
 
     def step(self, east_m: float, north_m: float) -> float:
         """Charge one decision step at this position; returns the step's cost (reward)."""

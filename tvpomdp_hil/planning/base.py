@@ -69,7 +69,8 @@ def reference_bearing(
     cannot be skipped, or another waypoint by at most ``radius_m`` (the scorer's band before it
     counts as missed) —
     the bearing from the position to the target instead, so the action set (offsets within ±90°)
-    can still reach it and the planner's crossing rule still sees it ahead.
+    can still reach it and the planner's crossing rule still sees it ahead. On a mission with
+    ``skip_missed`` that band is empty: only the goal is turned back to.
     """
     i = min(progress.next_index, len(mission.waypoints) - 1)
     leg = mission.leg_bearing(i)
@@ -82,7 +83,8 @@ def reference_bearing(
     length = float(np.hypot(*ab))
     along = float(np.dot(p - a, ab)) / length if length > 0.0 else 0.0
     is_goal = i == len(mission.waypoints) - 1
-    if length > 0.0 and along > length and (is_goal or along <= length + radius_m):
+    band = 0.0 if mission.skip_missed else radius_m
+    if length > 0.0 and along > length and (is_goal or along <= length + band):
         d = b - p
         return float(np.arctan2(d[1], d[0]))
     return leg
