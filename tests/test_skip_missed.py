@@ -4,9 +4,12 @@ the log metadata; missions without it score as before."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,12 +18,15 @@ from tvpomdp_hil.belief import GridBelief
 from tvpomdp_hil.brain import BrainSettings, MissionBrain
 from tvpomdp_hil.config import Table
 from tvpomdp_hil.errors import ConfigError
+from tvpomdp_hil.geodesy import GeoOrigin
+from tvpomdp_hil.mcaplog.reader import LogReader, decode_metadata_value
 from tvpomdp_hil.metrics import RunMetrics, mission_from_metadata, mission_to_metadata
 from tvpomdp_hil.missions import mission_from_table, track_mission
 from tvpomdp_hil.model import TransitionModel
 from tvpomdp_hil.planning import MPSEPlanner, reference_bearing
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.progress import MissionProgress, MissionScorer
+from tvpomdp_hil.replay import REPLAY_TOPICS, log_records
 
 USV = load_profile("usv")
 
@@ -130,3 +136,34 @@ def test_run_metrics_score_truth_by_the_missions_rule() -> None:
         rm.on_truth_position(0.0, 10.5, 0.0)
         figures[skip] = rm.summary()["waypoints_reached"]
     assert figures == {False: 1, True: 0}
+
+
+SKIP_SCENARIO = Path(__file__).parent / "data" / "usv-skip-missed.toml"
+
+
+@pytest.mark.slow
+def test_a_log_flown_under_skip_missed_replays_by_that_rule(tmp_path: Path, cli_json: Callable[..., dict]) -> None:
+    """A lockstep SITL mission flown under the rule, its MCAP log replayed: the replayer reads the rule
+    from the log and scores the truth by it. Seed 6 is one whose truth the old rule scores differently
+    (it reaches one forfeited waypoint inside the band past its station), so a replayer that dropped
+    the rule would not match."""
+    log = tmp_path / "skip.mcap"
+    s = cli_json("demo", "--scenario", str(SKIP_SCENARIO), "--transport", "inproc", "--seed", "6",
+                 "--log", str(log), "--json", "--no-progress")
+    r = cli_json("replay", str(log), "--json")
+    assert r["matches_logged_summary"] is True and r["waypoints_reached"] == s["waypoints_reached"]
+    reader = LogReader(log, topics=REPLAY_TOPICS)
+    records = reader.read_all()
+    meta = {k: decode_metadata_value(v) for k, v in reader.metadata["mission"].items()}
+    mission = mission_from_metadata(meta)
+    assert mission.skip_missed is True
+    o = {k: decode_metadata_value(v) for k, v in reader.metadata["origin"].items()}
+    origin = GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["alt_m"]))
+    rescored = {}
+    for skip in (False, True):
+        rm = RunMetrics(dataclasses.replace(mission, skip_missed=skip), USV.reward, origin)
+        for rec in log_records(records, str(log)):
+            rm.on(rec)
+        rescored[skip] = rm.summary()["waypoints_reached"]
+    assert rescored[True] == s["waypoints_reached"]
+    assert rescored[False] != rescored[True]  # measured 15 and 14
