@@ -14,19 +14,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import tvpomdp_hil
 from tvpomdp_hil.belief import GridBelief
 from tvpomdp_hil.brain import BrainSettings, MissionBrain
 from tvpomdp_hil.config import Table
 from tvpomdp_hil.errors import ConfigError
 from tvpomdp_hil.geodesy import GeoOrigin
+from tvpomdp_hil.mcaplog import topics
 from tvpomdp_hil.mcaplog.reader import LogReader, decode_metadata_value
+from tvpomdp_hil.mcaplog.writer import LogWriter
 from tvpomdp_hil.metrics import RunMetrics, mission_from_metadata, mission_to_metadata
 from tvpomdp_hil.missions import mission_from_table, track_mission
 from tvpomdp_hil.model import TransitionModel
 from tvpomdp_hil.planning import MPSEPlanner, reference_bearing
 from tvpomdp_hil.profiles import load_profile
 from tvpomdp_hil.progress import MissionProgress, MissionScorer
-from tvpomdp_hil.replay import REPLAY_TOPICS, log_records
+from tvpomdp_hil.records import TruthPosition
+from tvpomdp_hil.replay import REPLAY_TOPICS, log_records, replay_log
 
 USV = load_profile("usv")
 
@@ -166,4 +170,26 @@ def test_a_log_flown_under_skip_missed_replays_by_that_rule(tmp_path: Path, cli_
             rm.on(rec)
         rescored[skip] = rm.summary()["waypoints_reached"]
     assert rescored[True] == s["waypoints_reached"]
-    assert rescored[False] != rescored[True]  # measured 15 and 14
+    assert rescored[False] != rescored[True]  # measured 15 and 14 (a change of decisions may need a new seed)
+
+
+@pytest.mark.parametrize("skip", [False, True])
+def test_replay_scores_a_written_log_by_its_missions_rule(tmp_path: Path, skip: bool) -> None:
+    """A real MCAP log written by the log writer with the band pass of :func:`_band_pass` as the truth:
+    the replayer scores it by the logged mission's rule, independently of any planner."""
+    origin = GeoOrigin(-35.363261, 149.165230, 584.0)
+    mission = track_mission(5, 10.0, 0.0, 100.0, skip_missed=skip)
+    path = tmp_path / "band.mcap"
+    w = LogWriter(path)
+    w.add_metadata("run", {"profile_toml": (Path(tvpomdp_hil.__file__).parent / "data/vehicles/usv.toml").read_text()})
+    w.add_metadata("mission", mission_to_metadata(mission))
+    w.add_metadata("origin", {"lat_deg": origin.lat_deg, "lon_deg": origin.lon_deg, "alt_m": origin.alt_m})
+    path_enu = [(float(x), 4.0) for x in np.arange(0.0, 11.01, 0.25)] + [(10.5, 0.0)]
+    for k, (e, n) in enumerate(path_enu):
+        lat, lon, _ = origin.to_geodetic(e, n)
+        t_ns = (k + 1) * 100_000_000
+        w.write(topics.TRUTH_POSITION, TruthPosition(t_ns, lat, lon).to_log(), t_ns)
+    w.close()
+    summary, series = replay_log(path)
+    assert summary["scored_on"] == "truth"
+    assert (summary["waypoints_reached"], series.missed) == ((0, [0]) if skip else (1, []))
