@@ -418,3 +418,29 @@ def test_pairwise_sum_is_numpys(n: int) -> None:
     for _ in range(20):
         a = rng.normal(0.0, 1.0, n) * 10.0 ** rng.integers(-3, 4, n)
         assert _pairwise_sum(a, 0, n) == np.ascontiguousarray(np.broadcast_to(a, (2, n))).sum(axis=1)[0]
+
+
+@pytest.mark.parametrize("planner", ["mpse", "ta-pbvi"])
+def test_reset_loads_every_kernel_for_the_types_decisions_use(planner: str) -> None:
+    """After ``reset`` (which calls ``warm_up``) each kernel holds its compiled form, and a mission's
+    decisions add none: the warm-up used the argument types the planners pass."""
+    import tvpomdp_hil.kernels as kernels
+    from tvpomdp_hil.planning import make_planner
+
+    names = [n for n in kernels.__all__ if n != "warm_up"]
+    p = make_planner(planner)
+    vehicle = "usv"
+    profile = load_profile(vehicle)
+    p.reset(MISSIONS[vehicle](), profile)
+    after_reset = {n: len(getattr(kernels, n).signatures) for n in names}
+    assert all(after_reset.values()), after_reset
+    rng = np.random.default_rng(0)
+    tm = TransitionModel.from_profile(profile)
+    mission = MISSIONS[vehicle]()
+    belief = GridBelief.from_fix(tm, np.array(mission.start, float), profile.gps.sigma_m, profile.planner.extent_m,
+                                 mission.leg_bearing(0))
+    scorer = MissionScorer(mission, profile.reward)
+    for k in range(2):
+        d = p.decide(belief, k * profile.decision_step_s, 0.8, scorer.progress, rng)
+        belief.predict(d.action_index, 0.8, d.reference_bearing_rad)
+    assert {n: len(getattr(kernels, n).signatures) for n in names} == after_reset

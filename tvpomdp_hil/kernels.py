@@ -23,7 +23,7 @@ from numba import njit
 
 __all__ = [
     "backup_cells", "backup_max", "crossing_runs", "dilate_rows", "observation_scores", "observed_value", "push_mass",
-    "root_values", "row_hull",
+    "root_values", "row_hull", "warm_up",
 ]
 
 _BIG = 1e12
@@ -462,3 +462,21 @@ def observed_value(
             terms[e] = obs_w[e] * G[best[min(max(s + obs_off[e], 0), P - 1)], s]
         Z[s] = _pairwise_sum(terms, 0, n)
     return Z
+
+
+def warm_up() -> None:
+    """Load every kernel from numba's cache (compile it, without one) for the argument types the
+    planners pass: called by the planners' ``reset``, so that a mission's first decision does not
+    pay it. Calls each on a few cells of zeros (C-contiguous float64 / int64 / bool arrays, Python
+    ``int`` and ``float`` scalars, as the planners' own calls)."""
+    f, i, b = np.zeros(4), np.zeros(4, np.int64), np.zeros(4, np.bool_)
+    f2, i2 = np.zeros((2, 2)), np.zeros((2, 2), np.int64)
+    crossing_runs(f, f, f, f, f, f, f, f, b, b, f2, f, f, i[:2], f, f2, 0.0, 1.0, 2, 1, i, i, i)
+    backup_max(f, i, i[:1], i2, f2, i[:2], i2, f2, f2, f2, i[:2], 0.5)
+    lo, hi = row_hull(i[:1], 2, 2)
+    lo, hi = dilate_rows(lo, hi, np.zeros((1, 3), np.int64))
+    backup_cells(lo, hi, 0, 2, 2, b)
+    root_values(f, i[:1], i2, f2, i2, f2, f2, f2, 0.5, b[:1], f[:1])
+    push_mass(f, b, i2, f2, i[:2], i2, f2, i[:2], 0, 0.5)
+    observation_scores(f, f2, i[:1], f[:1])
+    observed_value(f2, i, i[:1], i[:1], f[:1], b)

@@ -110,6 +110,9 @@ class _GridPlanning:
     # ------------------------------------------------------------------ setup
 
     def reset(self, mission: Mission, profile: VehicleProfile) -> None:
+        from ..kernels import warm_up  # the compiled kernels loaded now, not at the first decision
+
+        warm_up()
         pb = self.problem = GridTVPOMDP(mission, profile, self.options)
         self.mission, self.profile = mission, profile
         self.H, self.gamma, self.delta_max = pb.horizon, pb.gamma, pb.delta_max

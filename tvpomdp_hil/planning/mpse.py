@@ -133,7 +133,11 @@ class MPSEPlanner:
         self.problem: GridTVPOMDP | None = None
 
     def reset(self, mission: Mission, profile: VehicleProfile) -> None:
-        """Cast the mission as a grid POMDP (kernels, action subsets, path geometry) and start a new trend."""
+        """Cast the mission as a grid POMDP (kernels, action subsets, path geometry) and start a new trend;
+        load the compiled kernels (:func:`tvpomdp_hil.kernels.warm_up`) so the first decision does not."""
+        from ..kernels import warm_up
+
+        warm_up()
         self.problem = GridTVPOMDP(mission, profile, self.options)
         self._trend = TTrend(self.problem.horizon, self.problem.delta_max, profile.decision_step_s, self.extrapolate)
 
