@@ -29,6 +29,16 @@ CLI = str(Path(sys.executable).parent / "tvpomdp-hil")
 StartSitl = Callable[[Sequence[str]], SitlProcess]
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _planner_kernels_compiled() -> None:
+    """Compile the planner's numba kernels into their on-disk cache once, before any test: on a fresh
+    checkout the first compile takes ~10 s, which would otherwise fall inside whichever test plans
+    first (possibly a wall-clock SITL mission, or several controller processes compiling at once)."""
+    from tvpomdp_hil.kernels import warm_up
+
+    warm_up()
+
+
 def _sitl_starter(stack: ExitStack) -> StartSitl:
     def start(args: Sequence[str]) -> SitlProcess:
         return stack.enter_context(SitlProcess(list(args)))
