@@ -216,6 +216,10 @@ def mission_to_metadata(mission: Mission) -> dict[str, Any]:
         "corridor_centerline": None if mission.corridor_centerline is None else mission.corridor_centerline.tolist(),
         "corridor_half_width_m": mission.corridor_half_width_m,
         "value_to_go": mission.value_to_go,
+        "corridor_half_widths_m": (
+            None if mission.corridor_half_widths_m is None else np.asarray(mission.corridor_half_widths_m).tolist()
+        ),
+        "frame": mission.frame,
     }
 
 
@@ -231,6 +235,8 @@ def mission_from_metadata(meta: dict[str, Any]) -> Mission:
         None if cl is None else np.asarray(cl, dtype=float),
         float(arr(meta.get("corridor_half_width_m", 0.0))),
         str(meta.get("value_to_go", "centreline")),
+        None if (hw := arr(meta.get("corridor_half_widths_m"))) is None else np.asarray(hw, dtype=float),
+        str(meta.get("frame", "route")),
     )
 
 

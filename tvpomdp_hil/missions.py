@@ -2,8 +2,9 @@
 
 - ``track``: the USV's ordered waypoints (150 in the paper) along a sinuous line, then a final goal.
 - ``corridor``: the rover's start → goal run inside a safe corridor ``H_safe`` of given width around
-  a centreline (``shape``: one S-bend, a zig-zag of straight legs, or a meander of semicircles);
-  everything else is ``H_unsafe``. ``value_to_go`` says what the rover planner steers by: the path
+  a centreline (``shape``: one S-bend, a zig-zag of straight legs, a meander of semicircles, or a
+  chain of forks, each a narrow straight channel beside a wide longer detour, whose centreline
+  segments carry their own half-widths); everything else is ``H_unsafe``. ``value_to_go`` says what the rover planner steers by: the path
   length along the guidance waypoints (``"centreline"``, the default) or the shortest route through
   ``H_safe`` (``"geodesic"``, :mod:`tvpomdp_hil.planning.geodesic`).
 
@@ -32,10 +33,35 @@ class Mission:
     # the rover planner's distance-to-go in a corridor: "centreline" (path length along the guidance
     # waypoints) or "geodesic" (shortest route through H_safe, planning/geodesic.py)
     value_to_go: str = "centreline"
+    # per centreline segment, its own half-width (m); None: every segment has corridor_half_width_m.
+    # H_safe is then the union of the segments' bands (a fork's channel narrower than its detour)
+    corridor_half_widths_m: np.ndarray | None = None
+    # what the planner's action courses are relative to: "route" (the shortest route's direction in
+    # geodesic mode, the guidance leg otherwise) or "leg" (the guidance leg always: a fork's detour
+    # leaves the shortest route square, which a frame that turns with that route could not follow)
+    frame: str = "route"
 
     def __post_init__(self) -> None:
         if self.value_to_go not in VALUE_TO_GO:
             raise ValueError(f"value_to_go must be one of {VALUE_TO_GO}, got {self.value_to_go!r}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+        if self.corridor_half_widths_m is not None:
+            hw = np.asarray(self.corridor_half_widths_m, dtype=float)
+            c = self.corridor_centerline
+            if c is None or hw.shape != (len(c) - 1,) or not np.all(np.isfinite(hw)) or np.any(hw <= 0.0):
+                raise ValueError(
+                    "corridor_half_widths_m needs a corridor and one positive half-width per centreline "
+                    f"segment, got shape {hw.shape} for {0 if c is None else len(c) - 1} segments"
+                )
+
+    def segment_half_widths(self) -> np.ndarray:
+        """Half-width (m) of each corridor centreline segment, ``(M − 1,)``."""
+        if self.corridor_centerline is None:
+            raise ValueError("mission has no corridor")
+        if self.corridor_half_widths_m is not None:
+            return np.asarray(self.corridor_half_widths_m, dtype=float)
+        return np.full(len(self.corridor_centerline) - 1, float(self.corridor_half_width_m))
 
     @property
     def goal(self) -> np.ndarray:
@@ -47,27 +73,35 @@ class Mission:
         b = self.waypoints[index]
         return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
 
-    def distance_to_corridor(self, points: np.ndarray) -> np.ndarray:
-        """Distance (m) from each point (…, 2) to the corridor centreline polyline."""
+    def _segment_distances(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) from each point (…, 2) to each corridor centreline segment, (…, M − 1)."""
         if self.corridor_centerline is None:
             raise ValueError("mission has no corridor")
         p = np.asarray(points, dtype=float)[..., None, :]
         a = self.corridor_centerline[:-1]
         b = self.corridor_centerline[1:]
         ab = b - a
-        t = np.clip(np.sum((p - a) * ab, axis=-1) / np.sum(ab * ab, axis=-1), 0.0, 1.0)
+        t = np.clip(np.sum((p - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-18), 0.0, 1.0)
         closest = a + t[..., None] * ab
-        return np.min(np.linalg.norm(p - closest, axis=-1), axis=-1)
+        return np.linalg.norm(p - closest, axis=-1)
+
+    def distance_to_corridor(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) from each point (…, 2) to the corridor centreline polyline."""
+        return np.min(self._segment_distances(points), axis=-1)
 
     def in_safe(self, points: np.ndarray) -> np.ndarray:
-        """True where a point lies in ``H_safe`` (always True for missions without a corridor)."""
+        """True where a point lies in ``H_safe`` (always True for missions without a corridor): within
+        the half-width of some centreline segment (:meth:`segment_half_widths`)."""
         pts = np.asarray(points, dtype=float)
         if self.corridor_centerline is None:
             return np.ones(pts.shape[:-1], dtype=bool)
-        return self.distance_to_corridor(pts) <= self.corridor_half_width_m
+        if self.corridor_half_widths_m is None:
+            return self.distance_to_corridor(pts) <= self.corridor_half_width_m
+        return np.any(self._segment_distances(pts) <= self.segment_half_widths(), axis=-1)
 
 
 VALUE_TO_GO = ("centreline", "geodesic")
+FRAMES = ("route", "leg")
 MAX_WAYPOINTS = 10000  # the cap of a built-in track; the planner walks the waypoints still ahead per layout
 
 
@@ -190,6 +224,51 @@ def meander_corridor_mission(
     return _guided_corridor(centre, width_m, waypoint_spacing_m, value_to_go)
 
 
+def fork_corridor_mission(
+    length_m: float, width_m: float, channel_width_m: float, bend_m: float, legs: int,
+    value_to_go: str = "geodesic",
+) -> Mission:
+    """A chain of ``legs`` forks along east, start to goal ``length_m``, in ``legs + 1`` equal parts of
+    ``ℓ``: a straight lead-in ``width_m`` wide (the track filter settles before the first channel), then
+    per fork a straight channel ``channel_width_m`` wide on the start line beside a detour ``width_m``
+    wide that leaves the fork's start square to the north by ``bend_m``, runs parallel and comes back
+    square to its end (``2·bend_m`` longer); past the goal a run-out of ``ℓ``, ``width_m`` wide, so a
+    step that overshoots the goal ends in ``H_safe``. The channel is the short route; whether it is
+    worth the risk of a slip carrying the vehicle out of it depends on ``T``. One centreline holds
+    both branches of every fork (channel forward, detour back, the channel again: ``H_safe`` is the
+    union of its segments' bands, so retracing a segment changes nothing), each segment with its
+    branch's half-width. The goal is the only waypoint (as :func:`_guided_corridor` in geodesic mode);
+    the centreline value-to-go would follow the retraced line, so only ``"geodesic"`` is accepted."""
+    if legs < 1:
+        raise ValueError(f"legs must be at least 1, got {legs}")
+    if value_to_go != "geodesic":
+        raise ValueError("a fork corridor needs value_to_go = 'geodesic' (its centreline retraces itself)")
+    if not 0.0 < channel_width_m < width_m:
+        raise ValueError(f"channel_width_m must be in (0, width_m = {width_m}), got {channel_width_m}")
+    if not bend_m > 0.5 * (width_m + channel_width_m):
+        raise ValueError(
+            f"bend_m ({bend_m}) must exceed half the two widths ({0.5 * (width_m + channel_width_m)} m), "
+            "or the detour would overlap its channel"
+        )
+    ell = length_m / (legs + 1)
+    if not ell > width_m:
+        raise ValueError(f"each of the {legs + 1} parts ({ell:.1f} m) must be longer than width_m ({width_m} m)")
+    wide, narrow = 0.5 * width_m, 0.5 * channel_width_m
+    pts: list[tuple[float, float]] = [(0.0, 0.0), (ell, 0.0)]
+    hws: list[float] = [wide]
+    for k in range(1, legs + 1):
+        x0, x1 = k * ell, (k + 1) * ell
+        for p, hw in (((x1, 0.0), narrow), ((x1, bend_m), wide), ((x0, bend_m), wide), ((x0, 0.0), wide),
+                      ((x1, 0.0), narrow)):
+            pts.append(p)
+            hws.append(hw)
+    pts.append((length_m + ell, 0.0))
+    hws.append(wide)
+    centre = np.array(pts)
+    goal = np.array([[length_m, 0.0]])
+    return Mission("corridor", goal, np.zeros(2), centre, wide, value_to_go, np.array(hws))
+
+
 def mission_from_table(tbl: Table) -> Mission:
     kind = tbl.string("kind", choices=("track", "corridor"))
     if kind == "track":
@@ -201,12 +280,35 @@ def mission_from_table(tbl: Table) -> Mission:
             tbl.number("wavelength_m", 1000.0, lo=1.0),
         )
     tbl.reject_unknown(
-        ["kind", "length_m", "width_m", "bend_m", "waypoint_spacing_m", "shape", "legs", "value_to_go"]
+        ["kind", "length_m", "width_m", "bend_m", "waypoint_spacing_m", "shape", "legs", "value_to_go",
+         "channel_width_m", "frame"]
     )
-    shape = tbl.string("shape", "s-bend", choices=("s-bend", "zigzag", "meander"))
+    frame = tbl.string("frame", "route", choices=FRAMES)
+    m = _corridor_from_table(tbl)
+    if frame == m.frame:
+        return m
+    return Mission(m.kind, m.waypoints, m.start, m.corridor_centerline, m.corridor_half_width_m, m.value_to_go,
+                   m.corridor_half_widths_m, frame)
+
+
+def _corridor_from_table(tbl: Table) -> Mission:
+    """The corridor mission of a ``[mission]`` table whose keys were checked (:func:`mission_from_table`)."""
+    shape = tbl.string("shape", "s-bend", choices=("s-bend", "zigzag", "meander", "forks"))
     value_to_go = tbl.string("value_to_go", "centreline", choices=VALUE_TO_GO)
     length, width = tbl.number("length_m", lo=1.0, hi=100000.0), tbl.number("width_m", lo=0.1)
     bend, spacing = tbl.number("bend_m", 0.0), tbl.number("waypoint_spacing_m", 10.0, lo=0.5)
+    if tbl.has("channel_width_m") and shape != "forks":
+        raise tbl.error("channel_width_m", f"is a field of the forks corridor; this corridor's shape is {shape}")
+    if shape == "forks":
+        if value_to_go != "geodesic":
+            raise tbl.error("value_to_go", "a forks corridor is planned on the geodesic value-to-go only")
+        try:
+            return fork_corridor_mission(
+                length, width, tbl.number("channel_width_m", lo=0.1), tbl.number("bend_m", lo=0.1),
+                tbl.integer("legs", lo=1, hi=1000), value_to_go,
+            )
+        except ValueError as e:
+            raise tbl.error("channel_width_m", str(e)) from None
     if shape == "meander":
         if tbl.has("bend_m"):
             raise tbl.error("bend_m", "does not apply to a meander: its bends are semicircles of radius length_m / (2 legs)")

@@ -30,13 +30,17 @@ _STEPS = ((1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2))
 
 
 def _inside(mission: Mission, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """``(len(xs), len(ys))`` bool: the grid point lies in ``H_safe`` (within the half-width of the
-    centreline, as :meth:`~tvpomdp_hil.missions.Mission.in_safe`), each centreline segment tested only
-    on the grid points of its bounding box grown by the half-width."""
-    c = simplify_polyline(np.asarray(mission.corridor_centerline, float), 0.01)
-    w = float(mission.corridor_half_width_m)
-    d2 = np.full((xs.size, ys.size), np.inf)
-    for a, b in zip(c[:-1], c[1:], strict=True):
+    """``(len(xs), len(ys))`` bool: the grid point lies in ``H_safe`` (within the half-width of some
+    centreline segment, as :meth:`~tvpomdp_hil.missions.Mission.in_safe`), each segment tested only
+    on the grid points of its bounding box grown by its half-width."""
+    if mission.corridor_half_widths_m is None:
+        c = simplify_polyline(np.asarray(mission.corridor_centerline, float), 0.01)
+        widths = np.full(len(c) - 1, float(mission.corridor_half_width_m))
+    else:  # segments with their own half-widths (a fork corridor): each band on its own
+        c = np.asarray(mission.corridor_centerline, float)
+        widths = mission.segment_half_widths()
+    inside = np.zeros((xs.size, ys.size), bool)
+    for a, b, w in zip(c[:-1], c[1:], widths, strict=True):
         lo, hi = np.minimum(a, b) - w, np.maximum(a, b) + w
         i0, i1 = np.searchsorted(xs, lo[0]), np.searchsorted(xs, hi[0], side="right")
         j0, j1 = np.searchsorted(ys, lo[1]), np.searchsorted(ys, hi[1], side="right")
@@ -46,8 +50,8 @@ def _inside(mission: Mission, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         ab = b - a
         t = np.clip((px * ab[0] + py * ab[1]) / max(float(ab @ ab), 1e-18), 0.0, 1.0)
         blk = (px - t * ab[0]) ** 2 + (py - t * ab[1]) ** 2
-        np.minimum(d2[i0:i1, j0:j1], blk, out=d2[i0:i1, j0:j1])
-    return d2 <= w * w
+        inside[i0:i1, j0:j1] |= blk <= w * w
+    return inside
 
 
 class CorridorGeodesic:
@@ -63,7 +67,8 @@ class CorridorGeodesic:
         if not cell_m > 0.0:
             raise ValueError(f"cell_m must be positive, got {cell_m}")
         c = np.asarray(mission.corridor_centerline, float)
-        margin = float(mission.corridor_half_width_m) + float(pad_m)
+        hw = mission.segment_half_widths()
+        margin = float(hw.max()) + float(pad_m)
         self.origin = c.min(axis=0) - margin
         self.cell_m = float(cell_m)
         nx, ny = (np.ceil((c.max(axis=0) + margin - self.origin) / cell_m).astype(int) + 1).tolist()

@@ -100,7 +100,8 @@ class PathGeometry:
     """The mission's waypoint polyline (start → waypoints → goal) and corridor, for fast local queries.
 
     The corridor centreline is simplified to within ``corridor_tolerance_m`` (Douglas–Peucker), so
-    ``H_safe`` here agrees with :meth:`~tvpomdp_hil.missions.Mission.in_safe` to that distance.
+    ``H_safe`` here agrees with :meth:`~tvpomdp_hil.missions.Mission.in_safe` to that distance; one
+    whose segments have their own half-widths is kept as it is.
     """
 
     def __init__(self, mission: Mission, corridor_tolerance_m: float = 0.01) -> None:
@@ -114,7 +115,10 @@ class PathGeometry:
         wp_seg = seg[1:] if seg.size > 1 else seg
         self.mean_spacing_m = float(np.mean(wp_seg)) if wp_seg.size else 1.0
         c = mission.corridor_centerline
-        if c is not None:
+        self._chw: np.ndarray | None = None  # per segment half-widths, when they differ (a fork corridor)
+        if c is not None and mission.corridor_half_widths_m is not None:
+            self._chw = mission.segment_half_widths()  # kept as they are: simplifying would merge widths
+        elif c is not None:
             c = simplify_polyline(c, corridor_tolerance_m)
         self._ca = None if c is None else np.asarray(c[:-1], float)
         self._cb = None if c is None else np.asarray(c[1:], float)
@@ -159,5 +163,21 @@ class PathGeometry:
         cs = _near(self._ca, self._cb, centre, radius)
         if cs.size == 0:
             cs = np.arange(self._ca.shape[0])
-        cd, _, _ = _segment_distance(p, self._ca[cs], self._cb[cs])
+        if self._chw is None:
+            cd, _, _ = _segment_distance(p, self._ca[cs], self._cb[cs])
+        else:
+            cd = self._band_distance(p, cs)
         return PathMetrics(dist, np.maximum(remaining, 0.0), np.maximum(cd - self.half_width_m, 0.0), cd)
+
+    def _band_distance(self, p: np.ndarray, cs: np.ndarray) -> np.ndarray:
+        """For a corridor whose segments have their own half-widths: ``min_s (d_s − w_s) + w`` over the
+        segments ``cs``, with ``w`` the mission's :attr:`half_width_m` — the distance a uniform corridor of
+        half-width ``w`` would report, so ``corridor_m − w`` is how far outside every band a point is."""
+        a, b, hw = self._ca[cs], self._cb[cs], self._chw[cs]
+        abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+        l2 = np.maximum(abx * abx + aby * aby, 1e-18)
+        apx = p[:, 0, None] - a[None, :, 0]
+        apy = p[:, 1, None] - a[None, :, 1]
+        t = np.clip((apx * abx + apy * aby) / l2, 0.0, 1.0)
+        d = np.hypot(apx - t * abx, apy - t * aby)
+        return np.min(d - hw[None, :], axis=1) + self.half_width_m

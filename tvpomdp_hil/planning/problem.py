@@ -749,8 +749,9 @@ class GridTVPOMDP:
     def reference_bearing(self, belief: GridBelief, progress: MissionProgress) -> float:
         """The frame's bearing for this decision (:func:`~tvpomdp_hil.planning.base.reference_bearing`;
         with the geodesic value-to-go, the shortest route's direction at the belief's mean,
-        :meth:`~tvpomdp_hil.planning.geodesic.CorridorGeodesic.descent_bearing`)."""
-        if self.geodesic is not None:  # the shortest route's own direction, not the guidance leg's
+        :meth:`~tvpomdp_hil.planning.geodesic.CorridorGeodesic.descent_bearing`, unless the mission's
+        ``frame`` is ``"leg"``)."""
+        if self.geodesic is not None and self.mission.frame == "route":  # the shortest route's own direction
             return self.geodesic.descent_bearing(belief.mean_enu)
         return reference_bearing(self.mission, progress, belief.mean_enu, self.profile.reward.radius_m)
 
