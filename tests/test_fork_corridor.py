@@ -14,7 +14,7 @@ from tvpomdp_hil.planning.geodesic import CorridorGeodesic
 from tvpomdp_hil.planning.geometry import PathGeometry
 
 # a 40 m lead-in 6 m wide, three forks of 40 m (channel 2 m wide on y = 0, detour 6 m wide along
-# y = 16), the goal at 160 m, a 40 m run-out
+# y = 16, -16, 16), the goal at 160 m, a 40 m run-out
 FORKS = dict(length_m=160.0, width_m=6.0, channel_width_m=2.0, bend_m=16.0, legs=3)
 
 # (point, inside H_safe): the channel's edge at |y| = 1, the detour's band 13..19 and the square legs
@@ -23,6 +23,8 @@ POINTS = [
     ((60.0, -1.5), False), ((60.0, 8.0), False), ((60.0, 13.2), True), ((60.0, 18.8), True),
     ((60.0, 19.3), False), ((80.0, 8.0), True), ((82.8, 0.0), True), ((83.3, 8.0), False),
     ((83.5, 0.5), True), ((100.0, 1.2), False), ((157.5, 10.0), True),
+    ((100.0, -16.0), True), ((100.0, 16.0), False), ((82.0, -10.0), True), ((122.0, 10.0), True),
+    ((140.0, 16.0), True), ((140.0, -16.0), False),
 ]
 
 

@@ -231,8 +231,9 @@ def fork_corridor_mission(
     """A chain of ``legs`` forks along east, start to goal ``length_m``, in ``legs + 1`` equal parts of
     ``ℓ``: a straight lead-in ``width_m`` wide (the track filter settles before the first channel), then
     per fork a straight channel ``channel_width_m`` wide on the start line beside a detour ``width_m``
-    wide that leaves the fork's start square to the north by ``bend_m``, runs parallel and comes back
-    square to its end (``2·bend_m`` longer); past the goal a run-out of ``ℓ``, ``width_m`` wide, so a
+    wide that leaves the fork's start square by ``bend_m``, north in the odd forks and south in the even
+    ones (side by side, the detours of consecutive forks would join into a straight road beside the
+    channels), runs parallel and comes back square to its end (``2·bend_m`` longer); past the goal a run-out of ``ℓ``, ``width_m`` wide, so a
     step that overshoots the goal ends in ``H_safe``. The channel is the short route; whether it is
     worth the risk of a slip carrying the vehicle out of it depends on ``T``. One centreline holds
     both branches of every fork (channel forward, detour back, the channel again: ``H_safe`` is the
@@ -258,7 +259,8 @@ def fork_corridor_mission(
     hws: list[float] = [wide]
     for k in range(1, legs + 1):
         x0, x1 = k * ell, (k + 1) * ell
-        for p, hw in (((x1, 0.0), narrow), ((x1, bend_m), wide), ((x0, bend_m), wide), ((x0, 0.0), wide),
+        y = bend_m if k % 2 == 1 else -bend_m  # alternate sides: two detours never join into a road
+        for p, hw in (((x1, 0.0), narrow), ((x1, y), wide), ((x0, y), wide), ((x0, 0.0), wide),
                       ((x1, 0.0), narrow)):
             pts.append(p)
             hws.append(hw)
