@@ -220,10 +220,18 @@ def along_cross_track(path: np.ndarray, points: np.ndarray, chunk: int = 2048) -
 
 
 def corridor_edges(mission: Mission) -> list[np.ndarray]:
-    """The two edges of ``H_safe`` (ENU m polylines) of a corridor mission; none otherwise."""
+    """The edges of ``H_safe`` (ENU m polylines) of a corridor mission; none otherwise: its two edges,
+    or with per-segment half-widths (a fork's channel beside its detour) each segment's own two sides,
+    since ``H_safe`` is then the union of the segments' bands."""
     if mission.corridor_centerline is None:
         return []
     c = np.asarray(mission.corridor_centerline, dtype=float)
+    if mission.corridor_half_widths_m is not None:
+        d = np.diff(c, axis=0)
+        nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
+        hw = np.asarray(mission.corridor_half_widths_m, dtype=float)[:, None]
+        return [np.stack([c[i] + sgn * hw[i] * nrm[i], c[i + 1] + sgn * hw[i] * nrm[i]])
+                for i in range(len(d)) for sgn in (-1, 1)]
     d = np.gradient(c, axis=0)
     nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.linalg.norm(d, axis=1, keepdims=True)
     return [c + sgn * mission.corridor_half_width_m * nrm for sgn in (-1, 1)]
