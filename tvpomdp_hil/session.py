@@ -94,6 +94,10 @@ def run_mission(
         **({} if options.mission_file else {"mission": mission_to_metadata(mission)}),
         **options.extra_metadata,
     }
+    # the brain first: a mission its planner cannot fly is refused before any link or log is opened,
+    # and the planner's set-up (numba's kernels, ~0.5 s, ~10 s on a fresh install) falls before the
+    # log exists, not as a silent gap at the start of it
+    brain = MissionBrain(profile, mission, s)
     link = connect(options.connect_url, source_system=options.gcs_sysid, signing_key=options.signing_key,
                    tcp_retries=20)
     k = max(1.0, float(options.speedup)) if not options.lockstep else 1.0
@@ -111,7 +115,6 @@ def run_mission(
     except Exception:
         link.close()
         raise
-    brain = MissionBrain(profile, mission, s)
     controller = MissionController(
         vehicle, brain, log, duration_s=options.duration_s, lockstep=options.lockstep, on_tick=on_tick,
         on_ready=on_ready, truth=options.truth,
