@@ -398,7 +398,8 @@ def replay_figure(series: ReplaySeries, mission: Mission | None, title: str = ""
     handles, labels = ax_frame.get_legend_handles_labels()
     if handles:
         ax_frame.legend(handles, labels, loc="upper left", fontsize=8, ncol=4, framealpha=0.85)
-    ax_t.legend(loc="best", fontsize=8, framealpha=0.85)
+    if ax_t.get_legend_handles_labels()[0]:  # an AUTO run has no estimate, and its truth may be absent
+        ax_t.legend(loc="best", fontsize=8, framealpha=0.85)
     if title:
         fig.suptitle(title)
     return fig
