@@ -254,4 +254,5 @@ def test_each_topic_schema_lists_exactly_the_fields_its_records_write() -> None:
         if name.startswith("tvpomdp."):
             assert set(schemas.SCHEMAS[name]["properties"]) == keys, name
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate({**EXAMPLES[13].to_log(), "step": 3}, schemas.DECISION)
+        decision = next(r for r in EXAMPLES if isinstance(r, DecisionRecord))
+        jsonschema.validate({**decision.to_log(), "step": 3}, schemas.DECISION)
