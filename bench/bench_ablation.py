@@ -21,6 +21,10 @@ Sections:
   every run after the estimator's warm-up (``steps`` = decision steps since its previous update).
 * heldout: the same rows on the held-out schedules.
 * acf: the autocorrelation of ``z`` at lags 1..3 in 30-step windows, per paper scenario.
+* bound: per schedule, how fast the true ``T_t`` moves per decision step against ``Δmax``, and the
+  lowest MAE any estimate that keeps ``|T̂_t − T̂_{t−1}| ≤ Δmax`` after 5 free updates can reach even
+  knowing the truth (the best bounded path, by dynamic programming on a 0.001 grid): where it is
+  above 0, the schedule moves faster than the bound the estimator is told.
 * tune: the grid of MPSE settings on the tuning seeds, ranked by the largest regret (MPSE's MAE
   minus the reference: the classical MLE on a constant schedule, the best other estimator on a
   drifting one).
@@ -30,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
 from dataclasses import dataclass, replace
 from multiprocessing import Pool
 from typing import Any
@@ -259,6 +264,32 @@ def section_acf(seeds: range) -> None:
     print()
 
 
+def best_bounded_path_mae(true_T: np.ndarray, delta_max: float, free: int = 5, res: float = 0.001) -> float:
+    """Lowest mean ``|x_t − T_t|`` over paths ``x`` in [0, 1] with ``|x_t − x_{t−1}| ≤ delta_max`` after the
+    first ``free`` steps (which may take any value): a lower bound on the MAE of every estimator with
+    MPSE's rate property, whatever evidence it sees. Dynamic programming on a grid of step ``res``."""
+    from scipy.ndimage import minimum_filter1d
+
+    grid = np.linspace(0.0, 1.0, int(round(1.0 / res)) + 1)
+    reach = int(math.floor(delta_max / res + 1e-9))
+    cost = np.abs(grid - true_T[free]) if true_T.size > free else np.zeros(1)
+    for k in range(free + 1, true_T.size):
+        cost = minimum_filter1d(cost, 2 * reach + 1, mode="nearest") + np.abs(grid - true_T[k])
+    return float(cost.min()) / true_T.size
+
+
+def section_bound() -> None:
+    """How fast each schedule's truth moves per step, and the best MAE a Δmax-bounded estimate can reach."""
+    print("== the rate bound against the truth (seed 0's steps; the schedule, not the seed, sets T_t) ==")
+    print(f"{'schedule':16s} {'steps':>5} {'delta_max':>9} {'max |dT|/step':>13} {'best bounded-path MAE':>21}")
+    for sc in PAPER + tuple(HELDOUT):
+        r = gps_runs(sc, range(0, 1))[0]
+        steps = np.maximum(1, np.round(np.diff(r.t) / r.step_s))
+        print(f"{sc:16s} {r.true_T.size:5d} {r.delta_max:9.3f} {float(np.max(np.abs(np.diff(r.true_T)) / steps)):13.4f} "
+              f"{best_bounded_path_mae(r.true_T, r.delta_max):21.4f}")
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=30)
@@ -270,6 +301,8 @@ def main() -> None:
     report = range(100, 100 + args.seeds)
     if "acf" in sections:
         section_acf(report)
+    if "bound" in sections:
+        section_bound()
     if "tune" in sections:
         section_tune(args.jobs, args.grid)
     if "table" in sections:

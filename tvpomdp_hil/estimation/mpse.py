@@ -79,7 +79,10 @@ scenario is named:
   Why: constant ``T`` wants the longest memory and drift a short one, and none of the three scores
   detects which case holds (see above); the box around the previous estimate adds lag when ``T``
   moves at close to ``delta_max`` per step, and cannot follow rover-s3's fall, which is faster than
-  ``delta_max``. No grid setting came within 0.03 on every scenario on the tuning seeds.
+  ``delta_max``: its truth moves by up to 0.254 per step, so even an estimate that knew ``T_t`` and kept
+  the bound after 5 free updates would have MAE >= 0.190 there (``bench/bench_ablation.py --sections
+  bound``; usv-step 0.036 and rover-step 0.043, every other schedule <= 0.0002). No grid setting came
+  within 0.03 on every scenario on the tuning seeds.
 * **Held-out schedules** (written after the defaults were chosen, ``HELDOUT`` in ``bench/bench_ablation.py``:
   USV sinusoid, USV ramp up then hold, USV step down, rover half sinusoid, rover ramp down then
   hold, rover step up; seeds 100..129), mean MAE: mpse 0.1513, window 0.1370, discounted 0.1391,
