@@ -444,3 +444,53 @@ def test_reset_loads_every_kernel_for_the_types_decisions_use(planner: str) -> N
         d = p.decide(belief, k * profile.decision_step_s, 0.8, scorer.progress, rng)
         belief.predict(d.action_index, 0.8, d.reference_bearing_rad)
     assert {n: len(getattr(kernels, n).signatures) for n in names} == after_reset
+
+
+# ------------------------------------------------------------------------------ path geometry
+
+
+def _ref_segment_distance(points, a, b):  # type: ignore[no-untyped-def]
+    """``planning.geometry._segment_distance`` as it was in numpy (commit 107760d)."""
+    abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    l2 = np.maximum(abx * abx + aby * aby, 1e-18)
+    apx = points[:, 0, None] - a[None, :, 0]
+    apy = points[:, 1, None] - a[None, :, 1]
+    t = np.clip((apx * abx + apy * aby) / l2, 0.0, 1.0)
+    dx = apx - t * abx
+    dy = apy - t * aby
+    dist2 = dx * dx + dy * dy
+    m = np.argmin(dist2, axis=1)
+    rows = np.arange(points.shape[0])
+    return np.sqrt(dist2[rows, m]), m, t[rows, m]
+
+
+def _ref_band_distance(p, a, b, hw):  # type: ignore[no-untyped-def]
+    """``PathGeometry._band_distance`` as it was in numpy (commit 107760d), without the half-width added."""
+    abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    l2 = np.maximum(abx * abx + aby * aby, 1e-18)
+    apx = p[:, 0, None] - a[None, :, 0]
+    apy = p[:, 1, None] - a[None, :, 1]
+    t = np.clip((apx * abx + apy * aby) / l2, 0.0, 1.0)
+    d = np.hypot(apx - t * abx, apy - t * aby)
+    return np.min(d - hw[None, :], axis=1)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_segment_kernels_match_the_numpy_forms(seed: int) -> None:
+    from tvpomdp_hil.kernels import band_distance, segment_distance
+
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 300)), int(rng.integers(1, 12))
+    p = rng.normal(0.0, 40.0, (n, 2))
+    a = rng.normal(0.0, 40.0, (m, 2))
+    b = a + rng.normal(0.0, 15.0, (m, 2))
+    b[0] = a[0]  # a degenerate segment
+    if m > 1:
+        a[1] = b[m - 1]  # a shared vertex: equal distances, the first segment is kept
+    p[: min(n, m)] = a[: min(n, m)]  # points on the segments' ends
+    hw = rng.uniform(0.5, 4.0, m)
+    got, want = segment_distance(p, a, b), _ref_segment_distance(p, a, b)
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+    assert np.array_equal(band_distance(p, a, b, hw), _ref_band_distance(p, a, b, hw))
+    assert np.unique(got[1]).size > 1 or m == 1  # more than one segment is nearest somewhere

@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "backup_cells", "backup_max", "crossing_runs", "dilate_rows", "observation_scores", "observed_value", "push_mass",
-    "root_values", "row_hull", "warm_up",
+    "backup_cells", "backup_max", "band_distance", "crossing_runs", "dilate_rows", "observation_scores",
+    "observed_value", "push_mass", "root_values", "row_hull", "segment_distance", "warm_up",
 ]
 
 _BIG = 1e12
@@ -230,6 +230,62 @@ def backup_max(
         else:
             for t in range(n):
                 out[t] = max(out[t], q[t])
+    return out
+
+
+@njit(cache=True)
+def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For points ``p`` ``(N, 2)`` and segments ``a → b`` ``(M ≥ 1, 2)``: each point's distance to the
+    nearest segment, that segment (the first of equal ones) and its parameter ``t`` there. Per
+    element the arithmetic of the numpy form (``tests/test_kernels.py``), one pass over the pairs
+    instead of five ``(N, M)`` arrays."""
+    N, M = p.shape[0], a.shape[0]
+    abx = np.empty(M)
+    aby = np.empty(M)
+    l2 = np.empty(M)
+    for k in range(M):
+        abx[k] = b[k, 0] - a[k, 0]
+        aby[k] = b[k, 1] - a[k, 1]
+        l2[k] = max(abx[k] * abx[k] + aby[k] * aby[k], 1e-18)
+    dist = np.empty(N)
+    seg = np.empty(N, np.int64)
+    par = np.empty(N)
+    for i in range(N):
+        best, best_k, best_t = np.inf, 0, 0.0
+        for k in range(M):
+            apx = p[i, 0] - a[k, 0]
+            apy = p[i, 1] - a[k, 1]
+            t = min(max((apx * abx[k] + apy * aby[k]) / l2[k], 0.0), 1.0)
+            dx = apx - t * abx[k]
+            dy = apy - t * aby[k]
+            d2 = dx * dx + dy * dy
+            if d2 < best or k == 0:
+                best, best_k, best_t = d2, k, t
+        dist[i] = math.sqrt(best)
+        seg[i] = best_k
+        par[i] = best_t
+    return dist, seg, par
+
+
+@njit(cache=True)
+def band_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, hw: np.ndarray) -> np.ndarray:
+    """For points ``p`` ``(N, 2)`` and segments ``a → b`` ``(M ≥ 1, 2)`` of half-widths ``hw``: each
+    point's ``min_k (d_k − hw_k)``, ``d_k`` its distance to segment ``k`` (``hypot``, as the numpy form)."""
+    N, M = p.shape[0], a.shape[0]
+    out = np.empty(N)
+    for i in range(N):
+        best = np.inf
+        for k in range(M):
+            abx = b[k, 0] - a[k, 0]
+            aby = b[k, 1] - a[k, 1]
+            l2 = max(abx * abx + aby * aby, 1e-18)
+            apx = p[i, 0] - a[k, 0]
+            apy = p[i, 1] - a[k, 1]
+            t = min(max((apx * abx + apy * aby) / l2, 0.0), 1.0)
+            e = math.hypot(apx - t * abx, apy - t * aby) - hw[k]
+            if e < best or k == 0:
+                best = e
+        out[i] = best
     return out
 
 
@@ -480,3 +536,5 @@ def warm_up() -> None:
     push_mass(f, b, i2, f2, i[:2], i2, f2, i[:2], 0, 0.5)
     observation_scores(f, f2, i[:1], f[:1])
     observed_value(f2, i, i[:1], i[:1], f[:1], b)
+    segment_distance(f2, f2[:1], f2[1:])
+    band_distance(f2, f2[:1], f2[1:], f[:1])

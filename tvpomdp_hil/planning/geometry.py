@@ -25,18 +25,11 @@ class PathMetrics:
 def _segment_distance(
     points: np.ndarray, a: np.ndarray, b: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For points ``(P, 2)`` and segments ``(M, 2)``: min distance, the nearest segment, its parameter t."""
-    abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    l2 = np.maximum(abx * abx + aby * aby, 1e-18)
-    apx = points[:, 0, None] - a[None, :, 0]
-    apy = points[:, 1, None] - a[None, :, 1]
-    t = np.clip((apx * abx + apy * aby) / l2, 0.0, 1.0)
-    dx = apx - t * abx
-    dy = apy - t * aby
-    dist2 = dx * dx + dy * dy
-    m = np.argmin(dist2, axis=1)
-    rows = np.arange(points.shape[0])
-    return np.sqrt(dist2[rows, m]), m, t[rows, m]
+    """For points ``(P, 2)`` and segments ``(M, 2)``: min distance, the nearest segment, its parameter t
+    (:func:`tvpomdp_hil.kernels.segment_distance`, compiled: one pass over the pairs)."""
+    from ..kernels import segment_distance  # imported here: only planners pay numba's import
+
+    return segment_distance(*(np.ascontiguousarray(x, dtype=float) for x in (points, a, b)))
 
 
 def _centre_distance(a: np.ndarray, b: np.ndarray, centre: np.ndarray) -> np.ndarray:
@@ -173,11 +166,7 @@ class PathGeometry:
         """For a corridor whose segments have their own half-widths: ``min_s (d_s − w_s) + w`` over the
         segments ``cs``, with ``w`` the mission's :attr:`half_width_m` — the distance a uniform corridor of
         half-width ``w`` would report, so ``corridor_m − w`` is how far outside every band a point is."""
-        a, b, hw = self._ca[cs], self._cb[cs], self._chw[cs]
-        abx, aby = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-        l2 = np.maximum(abx * abx + aby * aby, 1e-18)
-        apx = p[:, 0, None] - a[None, :, 0]
-        apy = p[:, 1, None] - a[None, :, 1]
-        t = np.clip((apx * abx + apy * aby) / l2, 0.0, 1.0)
-        d = np.hypot(apx - t * abx, apy - t * aby)
-        return np.min(d - hw[None, :], axis=1) + self.half_width_m
+        from ..kernels import band_distance  # compiled (one pass over the pairs); only planners import it
+
+        a, b, hw = (np.ascontiguousarray(x, dtype=float) for x in (self._ca[cs], self._cb[cs], self._chw[cs]))
+        return band_distance(np.ascontiguousarray(p, dtype=float), a, b, hw) + self.half_width_m
