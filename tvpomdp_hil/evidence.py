@@ -7,9 +7,9 @@ The disturbance
     rotated, so a compass says nothing; only the GPS track does.
 
 The evidence of a step
-    1. *Track filter.* Every fix goes through a constant-velocity Kalman filter (filterpy
-       ``KalmanFilter``: state east, north, v_east, v_north; measurement = fix with ``R = σ² I``;
-       ``Q`` from a white-acceleration model). It gives the controller its filtered position and
+    1. *Track filter.* Every fix goes through a constant-velocity Kalman filter
+       (:class:`TrackFilter`: state east, north, v_east, v_north; measurement = fix with ``R = σ² I``;
+       ``Q`` from a white-acceleration model, as filterpy's ``Q_discrete_white_noise``). It gives the controller its filtered position and
        velocity, and it gates fixes (NaN, time going backwards, a jump no vehicle of this top speed
        could make). Its velocity is *not* used as the evidence: to follow speed changes and turns it
        must forget, and a filter that forgets resolves the course worse than a fit of the whole
@@ -103,8 +103,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 from scipy.special import ndtr
 
 if TYPE_CHECKING:
@@ -117,6 +115,7 @@ __all__ = [
     "FixResult",
     "StepEvidence",
     "TrackEstimate",
+    "TrackFilter",
     "clipped_gaussian_mass",
     "course_likelihoods",
     "heading_settle_time_s",
@@ -308,6 +307,76 @@ class TrackEstimate:
         return math.atan2(self.v_north_mps, self.v_east_mps)
 
 
+class TrackFilter:
+    """Constant-velocity Kalman filter of a planar track: the equations of filterpy's ``KalmanFilter``
+    (predict ``P = F P Fᵀ + Q``; update with ``K = P Hᵀ S⁻¹`` and Joseph's form
+    ``P = (I − KH) P (I − KH)ᵀ + K R Kᵀ``), written out per axis.
+
+    Hand-written, not filterpy, for speed: filterpy runs 4×4 numpy products and a matrix inverse per
+    fix (~60 µs). With ``R = σ² I``, the same diagonal initial ``P`` on both axes and
+    ``Q_discrete_white_noise(block_size=2)``, east and north never couple, and both share one 2×2
+    covariance (it does not depend on the fixes), so the filter is one covariance update and two
+    scalar state updates. ``Q`` is filterpy's ``Q_discrete_white_noise(dim=2)`` written out (three
+    products), so a run does not import filterpy and, with it, scipy.stats (~1 s of start-up).
+    ``tests/test_track_filter.py`` keeps filterpy's filter as the reference (state and covariance
+    within 1e-9 on recorded fixes, ``Q`` exact).
+    """
+
+    __slots__ = ("e", "ve", "n", "vn", "p_pp", "p_pv", "p_vv", "r", "accel_var", "_dt", "_q")
+
+    def __init__(self, east_m: float, north_m: float, pos_var_m2: float, vel_var_m2s2: float,
+                 meas_var_m2: float, accel_var_m2s4: float) -> None:
+        self.e, self.ve, self.n, self.vn = float(east_m), 0.0, float(north_m), 0.0
+        self.p_pp, self.p_pv, self.p_vv = float(pos_var_m2), 0.0, float(vel_var_m2s2)
+        self.r = float(meas_var_m2)
+        self.accel_var = float(accel_var_m2s4)
+        self._dt = math.nan
+        self._q = (0.0, 0.0, 0.0)
+
+    def _noise(self, dt: float) -> tuple[float, float, float]:
+        """``Q``'s (pp, pv, vv) for ``dt`` (white acceleration of variance ``accel_var`` held over the
+        interval: ``[[dt⁴/4, dt³/2], [dt³/2, dt²]]·var``), kept while the fix interval stays."""
+        if not abs(dt - self._dt) <= 1e-9 * dt:
+            v = self.accel_var
+            self._q = (0.25 * dt**4 * v, 0.5 * dt**3 * v, dt**2 * v)
+            self._dt = dt
+        return self._q
+
+    def _predicted(self, dt: float) -> tuple[float, float, float, float, float, float, float]:
+        """State (e, ve, n, vn) and covariance (pp, pv, vv) ``dt`` s ahead."""
+        q_pp, q_pv, q_vv = self._noise(dt) if dt > 0.0 else (0.0, 0.0, 0.0)
+        a, b, c = self.p_pp, self.p_pv, self.p_vv
+        b1 = b + dt * c  # (F P)[0, 1]
+        return (self.e + dt * self.ve, self.ve, self.n + dt * self.vn, self.vn,
+                a + dt * b + dt * b1 + q_pp, b1 + q_pv, c + q_vv)
+
+    def predict(self, dt: float) -> None:
+        """Advance the state ``dt`` s (> 0) at constant velocity."""
+        self.e, self.ve, self.n, self.vn, self.p_pp, self.p_pv, self.p_vv = self._predicted(dt)
+
+    def update(self, east_m: float, north_m: float) -> None:
+        """Correct the state with one fix (ENU m, variance ``r`` per axis)."""
+        a, b, c, r = self.p_pp, self.p_pv, self.p_vv, self.r
+        s = a + r
+        k0, k1 = a / s, b / s
+        y_e, y_n = east_m - self.e, north_m - self.n
+        self.e += k0 * y_e
+        self.ve += k1 * y_e
+        self.n += k0 * y_n
+        self.vn += k1 * y_n
+        g = 1.0 - k0  # Joseph form, as filterpy: stays positive definite whatever the rounding
+        self.p_pp = g * a * g + r * k0 * k0
+        self.p_pv = g * (b - k1 * a) + r * k0 * k1
+        self.p_vv = (k1 * a - b) * k1 + (c - k1 * b) + r * k1 * k1
+
+    def state_at(self, dt: float) -> tuple[float, float, float, float, np.ndarray]:
+        """(east, north, v_east, v_north, 4×4 covariance in that order) ``dt`` ≥ 0 s ahead, no state change."""
+        e, ve, n, vn, a, b, c = self._predicted(dt) if dt > 0.0 else (
+            self.e, self.ve, self.n, self.vn, self.p_pp, self.p_pv, self.p_vv)
+        cov = np.array([[a, 0.0, b, 0.0], [0.0, a, 0.0, b], [b, 0.0, c, 0.0], [0.0, b, 0.0, c]])
+        return e, n, ve, vn, cov
+
+
 class _LineFit:
     """Running least-squares fit of ``p(t) = p₀ + v (t − t_ref)`` in east and north."""
 
@@ -389,7 +458,7 @@ class CourseEvidence:
             v = getattr(c, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"EvidenceConfig.{name} must be > 0, got {v}")
-        self._kf: KalmanFilter | None = None
+        self._kf: TrackFilter | None = None
         self._kf_t = math.nan
         self._last_fix: tuple[float, float, float] | None = None
         self._rejected_in_row = 0
@@ -408,41 +477,28 @@ class CourseEvidence:
     # -- track filter -------------------------------------------------------------------------
     def _kf_init(self, t: float, e: float, n: float) -> None:
         c = self.config
-        kf = KalmanFilter(dim_x=4, dim_z=2)  # state order: e, ve, n, vn (filterpy block layout)
-        kf.x = np.array([e, 0.0, n, 0.0])
-        kf.P = np.diag([c.gps_sigma_m**2, c.max_speed_mps**2, c.gps_sigma_m**2, c.max_speed_mps**2])
-        kf.H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
-        kf.R = np.eye(2) * c.gps_sigma_m**2
-        self._kf = kf
+        self._kf = TrackFilter(e, n, c.gps_sigma_m**2, c.max_speed_mps**2, c.gps_sigma_m**2, c.accel_sigma_mps2**2)
         self._kf_t = t
-        self._kf_dt = math.nan
 
     def _kf_predict(self, t: float) -> None:
         assert self._kf is not None
         dt = t - self._kf_t
         if dt <= 0.0:
             return
-        kf = self._kf
-        if not abs(dt - self._kf_dt) <= 1e-9 * dt:  # rebuild F, Q only when the fix interval changes
-            kf.F = np.array([[1.0, dt, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]])
-            kf.Q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_sigma_mps2**2, block_size=2)
-            self._kf_dt = dt
-        kf.predict()
+        self._kf.predict(dt)
         self._kf_t = t
 
     def estimate(self, t_s: float | None = None) -> TrackEstimate | None:
         """Filtered position/velocity, predicted to ``t_s`` if given (no state change); None before a fix."""
         if self._kf is None:
             return None
-        x, p = self._kf.x, self._kf.P
         t = self._kf_t
         if t_s is not None and t_s > t:
-            dt = t_s - t
-            f = np.array([[1.0, dt, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]])
-            q = Q_discrete_white_noise(dim=2, dt=dt, var=self.config.accel_sigma_mps2**2, block_size=2)
-            x, p, t = f @ x, f @ p @ f.T + q, t_s
-        cov = p[np.ix_([0, 2, 1, 3], [0, 2, 1, 3])]  # reorder to e, n, ve, vn
-        return TrackEstimate(float(t), float(x[0]), float(x[2]), float(x[1]), float(x[3]), cov.copy())
+            e, n, ve, vn, cov = self._kf.state_at(t_s - t)
+            t = t_s
+        else:
+            e, n, ve, vn, cov = self._kf.state_at(0.0)
+        return TrackEstimate(float(t), e, n, ve, vn, cov)
 
     # -- fixes --------------------------------------------------------------------------------
     def add_fix(self, t_s: float, east_m: float, north_m: float) -> FixResult:
@@ -473,7 +529,7 @@ class CourseEvidence:
             self._kf_init(t_s, east_m, north_m)
         else:
             self._kf_predict(t_s)
-            self._kf.update(np.array([east_m, north_m]))
+            self._kf.update(east_m, north_m)
         if self._step_open and self._fit is not None and t_s >= self._fit_from:
             self._fit.add(t_s, east_m, north_m)
         return FixResult(True)
