@@ -174,9 +174,10 @@ class MissionBrain:
         r = math.hypot(de, dn)
         if r < 1e-9:
             return 0.0
-        u = np.array([de / r, dn / r])
-        sigma = math.sqrt(max(float(u @ track.covariance[:2, :2] @ u), 0.0))
-        return min(GOAL_CONFIDENCE_Z * sigma, 0.5 * self.profile.reward.radius_m)
+        ue, un = de / r, dn / r
+        c = track.covariance
+        var = ue * ue * float(c[0, 0]) + ue * un * float(c[0, 1] + c[1, 0]) + un * un * float(c[1, 1])  # uᵀ Σ u
+        return min(GOAL_CONFIDENCE_Z * math.sqrt(max(var, 0.0)), 0.5 * self.profile.reward.radius_m)
 
     @property
     def done(self) -> bool:

@@ -259,12 +259,13 @@ class Link:
             chunk = b""
             if msg is None:
                 break
-            if msg.get_type() == "BAD_DATA":
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
                 self.stats.bad_frames += 1
                 self.stats.bad_bytes += len(getattr(msg, "data", b"") or b"")
                 continue
             self.stats.frames_in += 1
-            if msg.get_type().startswith("UNKNOWN_"):
+            if kind.startswith("UNKNOWN_"):
                 self.stats.unknown_frames += 1
             self._pending.append(msg)
             if self._taps:

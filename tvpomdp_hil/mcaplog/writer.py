@@ -72,10 +72,14 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+# what json.dumps(obj, separators=(",", ":"), default=_json_default, allow_nan=False) builds per call
+_COMPACT = json.JSONEncoder(separators=(",", ":"), default=_json_default, allow_nan=False)
+
+
 def encode_json(obj: Any) -> bytes:
     """Compact JSON bytes; non-finite floats become null."""
     try:
-        return json.dumps(obj, separators=(",", ":"), default=_json_default, allow_nan=False).encode()
+        return _COMPACT.encode(obj).encode()
     except ValueError:
         plain = json.loads(json.dumps(obj, default=_json_default, allow_nan=True))
         return json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False).encode()
@@ -99,6 +103,8 @@ def library_versions() -> dict[str, str]:
 
 
 def _check_log_time(log_time_ns: Any, topic: str) -> int:
+    if type(log_time_ns) is int and 0 <= log_time_ns < 2**64:  # the loop's own times: no further checks
+        return log_time_ns
     if isinstance(log_time_ns, bool) or not hasattr(log_time_ns, "__index__"):
         raise LogError(f"{topic}: log_time_ns must be an integer number of nanoseconds, got {log_time_ns!r}")
     value = int(log_time_ns)
