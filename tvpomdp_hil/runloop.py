@@ -85,11 +85,14 @@ class RunLoop:
     def _now_ns(self) -> int:
         """Vehicle time (ns): the newest simulation or boot time seen, never backwards."""
         v = self.vehicle
-        if v.sim_time_ns is not None:
-            self._vehicle_ns = max(self._vehicle_ns, int(v.sim_time_ns))
-        if v.boot_time_ms is not None:
-            self._vehicle_ns = max(self._vehicle_ns, int(v.boot_time_ms) * 1_000_000)
-        return self._vehicle_ns
+        ns = self._vehicle_ns  # called for every logged frame: plain comparisons, no max() calls
+        sim_ns, boot_ms = v.sim_time_ns, v.boot_time_ms
+        if sim_ns is not None and sim_ns > ns:
+            ns = int(sim_ns)
+        if boot_ms is not None and boot_ms * 1_000_000 > ns:
+            ns = int(boot_ms) * 1_000_000
+        self._vehicle_ns = ns
+        return ns
 
     def mission_time(self, boot_s: float) -> float:
         return boot_s - (self.t0_boot_s or 0.0)
