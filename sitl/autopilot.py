@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import NamedTuple
 
 from .params import ParamStore
 from .physics import Actuation, wrap_pi
@@ -80,8 +81,8 @@ ARM_MAGIC_FORCE_ANY = 21196
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
 
-@dataclass(frozen=True, slots=True)
-class NavEstimate:
+# a NamedTuple, as the per-tick values of sitl.physics (immutable, cheap to build at 50 Hz)
+class NavEstimate(NamedTuple):
     """The autopilot's own estimate: position (m from the EKF origin), velocity (m/s), yaw (rad),
     speed along the hull (m/s)."""
 

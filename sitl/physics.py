@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 HALF_PI = 0.5 * math.pi
 TWO_PI = 2.0 * math.pi
@@ -37,8 +38,10 @@ def wrap_pi(a: float) -> float:
     return wrap_2pi(a + math.pi) - math.pi
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleState:
+# The per-tick values (state, actuation, environment) are NamedTuples: immutable like a frozen
+# dataclass, and built ~4x faster (a frozen dataclass sets each field through object.__setattr__);
+# the SITL builds several per 20 ms tick.
+class VehicleState(NamedTuple):
     """True vehicle state: position (m), yaw (rad), yaw rate (rad/s), surge speed through the water
     or along the heading (m/s), ground velocity north/east (m/s) and the applied thrust (N)."""
 
@@ -60,8 +63,7 @@ class VehicleState:
         return math.atan2(self.ve_mps, self.vn_mps)
 
 
-@dataclass(frozen=True, slots=True)
-class Actuation:
+class Actuation(NamedTuple):
     """Autopilot outputs: throttle in [-1, 1] (boat: fraction of max thrust, forward only) and
     steering in [-1, 1] (boat: engine angle ``steering × 90°``; rover: yaw-rate demand fraction)."""
 
@@ -69,8 +71,7 @@ class Actuation:
     steering: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class Environment:
+class Environment(NamedTuple):
     """What the world does to the vehicle this step: course deviation θ (rad) and tide (m/s)."""
 
     deviation_rad: float = 0.0
