@@ -494,3 +494,70 @@ def test_segment_kernels_match_the_numpy_forms(seed: int) -> None:
         assert np.array_equal(g, w)
     assert np.array_equal(band_distance(p, a, b, hw), _ref_band_distance(p, a, b, hw))
     assert np.unique(got[1]).size > 1 or m == 1  # more than one segment is nearest somewhere
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_csr_mix_is_scipys_product(seed: int) -> None:
+    """The crossing rewards' action mix: scipy's CSR product, bit for bit (duplicates summed as
+    ``csr_matrix`` stores them)."""
+    from tvpomdp_hil.planning.problem import _mix
+
+    rng = np.random.default_rng(seed)
+    n_rows, n_moves, m = 30, 50, int(rng.integers(1, 40))
+    nnz = 200
+    rows, cols = rng.integers(0, n_rows, nnz), rng.integers(0, n_moves, nnz)
+    mix = sp.csr_matrix((rng.random(nnz), (rows, cols)), shape=(n_rows, n_moves))
+    x = rng.normal(0.0, 1.0, (n_moves, m)) * 10.0 ** rng.integers(-3, 4, (n_moves, m))
+    got = _mix(mix, x)
+    assert got.shape == (n_rows, m) and np.count_nonzero(got) > 0
+    assert np.array_equal(got, mix @ x)
+
+
+# ------------------------------------------------------------------------------ belief resampling
+
+
+def _ref_bilinear_splat(f, w, na, nc):  # type: ignore[no-untyped-def]
+    """The bilinear split of ``belief.resample_mass`` as it was in numpy (commit 107760d)."""
+    f = f.copy()
+    f[:, 0] = np.clip(f[:, 0], 0, na - 1)
+    f[:, 1] = np.clip(f[:, 1], 0, nc - 1)
+    b = np.floor(f).astype(np.int64)
+    fr = f - b
+    out = np.zeros(na * nc)
+    for ai, aj, ww in (
+        (0, 0, (1 - fr[:, 0]) * (1 - fr[:, 1])),
+        (1, 0, fr[:, 0] * (1 - fr[:, 1])),
+        (0, 1, (1 - fr[:, 0]) * fr[:, 1]),
+        (1, 1, fr[:, 0] * fr[:, 1]),
+    ):
+        ii = np.minimum(b[:, 0] + ai, na - 1)
+        jj = np.minimum(b[:, 1] + aj, nc - 1)
+        out += np.bincount(ii * nc + jj, weights=w * ww, minlength=na * nc)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bilinear_splat_matches_the_numpy_form(seed: int) -> None:
+    from tvpomdp_hil.kernels import bilinear_splat
+
+    rng = np.random.default_rng(seed)
+    na, nc, n = 12, 9, 300
+    f = np.stack([rng.uniform(-3.0, na + 2.0, n), rng.uniform(-3.0, nc + 2.0, n)], -1)  # some off the grid
+    f[:10] = np.round(f[:10])  # on cell centres: a zero share
+    w = rng.random(n)
+    got = bilinear_splat(f, w, na, nc)
+    assert np.array_equal(got, _ref_bilinear_splat(f, w, na, nc))
+    assert math.isclose(got.sum(), w.sum(), rel_tol=1e-12)
+
+
+def test_resampled_belief_keeps_mass_and_mean_on_a_turned_grid() -> None:
+    """The planner's resampling (another frame's grid): total mass kept, the mean within a cell."""
+    profile = load_profile("usv")
+    tm = TransitionModel.from_profile(profile)
+    b = GridBelief.from_fix(tm, np.array([3.0, -7.0]), 4.0, profile.planner.extent_m, 0.3)
+    dst = Grid.around(LegFrame(np.array([-20.0, 5.0]), 1.1), np.zeros(2), tm.cell_m, 30, 26)
+    dst = Grid.around(dst.frame, dst.frame.to_frame(b.mean_enu), tm.cell_m, 30, 26)
+    p = b.resampled(dst)
+    assert math.isclose(p.sum(), 1.0, rel_tol=1e-12)
+    mean_uv = np.array([p.sum(axis=1) @ dst.u_centres, p.sum(axis=0) @ dst.v_centres])
+    assert np.linalg.norm(dst.frame.to_enu(mean_uv) - b.mean_enu) < tm.cell_m

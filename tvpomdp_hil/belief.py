@@ -95,20 +95,12 @@ def resample_mass(src: Grid, probs: np.ndarray, dst: Grid) -> np.ndarray:
     w = p[nz]
     centres = src.frame.to_enu(np.stack([src.u_centres[nz[0]], src.v_centres[nz[1]]], -1))
     f = dst.fractional_index(dst.frame.to_frame(centres))
-    f[:, 0] = np.clip(f[:, 0], 0, dst.n_along - 1)
-    f[:, 1] = np.clip(f[:, 1], 0, dst.n_cross - 1)
-    b = np.floor(f).astype(np.int64)
-    fr = f - b
-    out = np.zeros(dst.size)
-    for ai, aj, ww in (
-        (0, 0, (1 - fr[:, 0]) * (1 - fr[:, 1])),
-        (1, 0, fr[:, 0] * (1 - fr[:, 1])),
-        (0, 1, (1 - fr[:, 0]) * fr[:, 1]),
-        (1, 1, fr[:, 0] * fr[:, 1]),
-    ):
-        ii = np.minimum(b[:, 0] + ai, dst.n_along - 1)
-        jj = np.minimum(b[:, 1] + aj, dst.n_cross - 1)
-        out += np.bincount(ii * dst.n_cross + jj, weights=w * ww, minlength=dst.size)
+    # the split itself compiled (one pass per corner instead of a dozen array passes; the planner
+    # resamples the belief onto its grid at every decision): imported here, so that a process whose
+    # belief only ever shifts by whole cells does not import numba
+    from .kernels import bilinear_splat
+
+    out = bilinear_splat(np.ascontiguousarray(f), np.ascontiguousarray(w), dst.n_along, dst.n_cross)
     return out.reshape(dst.shape)
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "backup_cells", "backup_max", "band_distance", "crossing_runs", "dilate_rows", "observation_scores",
+    "backup_cells", "backup_max", "band_distance", "bilinear_splat", "crossing_runs", "csr_mix", "dilate_rows", "observation_scores",
     "observed_value", "push_mass", "root_values", "row_hull", "segment_distance", "warm_up",
 ]
 
@@ -184,6 +184,51 @@ def crossing_runs(
 
 
 @njit(cache=True)
+def bilinear_splat(f: np.ndarray, w: np.ndarray, na: int, nc: int) -> np.ndarray:
+    """Masses ``w`` at fractional cell indices ``f`` ``(n, 2)`` (clipped to the ``na × nc`` grid) split
+    bilinearly onto its cells, flat ``(na·nc,)``: corner by corner, each corner's shares summed in a
+    zeroed array in input order and then added, as the four ``bincount`` calls of the numpy form do
+    (``tests/test_kernels.py``)."""
+    n = w.size
+    size = na * nc
+    out = np.zeros(size)
+    part = np.empty(size)
+    for corner in range(4):
+        ai, aj = corner % 2, corner // 2
+        part[:] = 0.0
+        for t in range(n):
+            fi = min(max(f[t, 0], 0.0), na - 1.0)
+            fj = min(max(f[t, 1], 0.0), nc - 1.0)
+            bi, bj = math.floor(fi), math.floor(fj)
+            ri, rj = fi - bi, fj - bj
+            si = ri if ai == 1 else 1.0 - ri
+            sj = rj if aj == 1 else 1.0 - rj
+            ii = min(int(bi) + ai, na - 1)
+            jj = min(int(bj) + aj, nc - 1)
+            part[ii * nc + jj] += w[t] * (si * sj)
+        for i in range(size):
+            out[i] += part[i]
+    return out
+
+
+@njit(cache=True)
+def csr_mix(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` for a CSR matrix ``A`` (its ``indptr``, ``indices``, ``data``) and a dense ``x`` ``(n, m)``:
+    each output row summed over the row's entries in their stored order, as scipy's ``csr_matvecs``
+    does, without its call overhead (the crossing rewards' action mix, a few µs of work)."""
+    n_rows, m = indptr.size - 1, x.shape[1]
+    out = np.zeros((n_rows, m))
+    for i in range(n_rows):
+        oi = out[i]
+        for jj in range(indptr[i], indptr[i + 1]):
+            a = data[jj]
+            xj = x[indices[jj]]
+            for c in range(m):
+                oi[c] += a * xj[c]
+    return out
+
+
+@njit(cache=True)
 def backup_max(
     W: np.ndarray, interior: np.ndarray, cells: np.ndarray, move_off: np.ndarray, move_w: np.ndarray,
     move_n: np.ndarray, idx: np.ndarray, coef: np.ndarray, rn: np.ndarray, rd: np.ndarray, rows: np.ndarray,
@@ -193,43 +238,58 @@ def backup_max(
     ``max_a [T·rn[rows[a], s] + (1−T)·rd[rows[a], s] + Σ_k coef[a,k]·Y[idx[a,k], s]]`` with ``Y[m, s]``
     move ``m``'s gather ``Σ_e move_w[m,e]·W[interior[s] + move_off[m,e]]`` from the padded values ``W``.
     Each sum is formed term by term in the order of the sparse product and the numpy mix it
-    replaces (``tests/test_kernels.py``)."""
+    replaces (``tests/test_kernels.py``). The work runs by runs of cells consecutive in a window row
+    (consecutive padded cells too): every move's gather and every action's mix of one run, so that
+    what a run reads and writes stays in the first-level cache and the inner loops run over
+    contiguous memory."""
     M = move_off.shape[0]
     n = cells.size
-    Y = np.zeros((M, n))
-    # by runs of cells consecutive in the window's row (consecutive padded cells too), entry by entry,
-    # so that the innermost loop runs over contiguous memory
-    t0 = 0
+    A, K = idx.shape
+    # the runs first, to size the per-run buffers
+    starts = np.empty(n + 1, np.int64)
+    n_runs, longest, t0 = 0, 0, 0
     while t0 < n:
         t1 = t0 + 1
         while t1 < n and cells[t1] == cells[t1 - 1] + 1 and interior[cells[t1]] == interior[cells[t1 - 1]] + 1:
             t1 += 1
+        starts[n_runs] = t0
+        n_runs += 1
+        longest = max(longest, t1 - t0)
+        t0 = t1
+    starts[n_runs] = n
+    Y = np.empty((M, longest))
+    q = np.empty(longest)
+    out = np.empty(n)
+    tc = 1.0 - T
+    for r in range(n_runs):
+        t0, t1 = starts[r], starts[r + 1]
+        L = t1 - t0
         b = interior[cells[t0]]
+        s0 = cells[t0]
         for m in range(M):
             ym = Y[m]
+            for j in range(L):
+                ym[j] = 0.0
             for e in range(move_n[m]):
                 w, o = move_w[m, e], b + move_off[m, e]
-                for j in range(t1 - t0):
-                    ym[t0 + j] += w * W[o + j]
-        t0 = t1
-    A, K = idx.shape
-    out = np.empty(n)
-    q = np.empty(n)
-    tc = 1.0 - T
-    for a in range(A):
-        ra = rows[a]
-        for t in range(n):
-            q[t] = T * rn[ra, cells[t]] + tc * rd[ra, cells[t]]
-        for k in range(K):
-            ck = coef[a, k]
-            yk = Y[idx[a, k]]
-            for t in range(n):
-                q[t] += ck * yk[t]
-        if a == 0:
-            out[:] = q
-        else:
-            for t in range(n):
-                out[t] = max(out[t], q[t])
+                for j in range(L):
+                    ym[j] += w * W[o + j]
+        for a in range(A):
+            ra = rows[a]
+            rna, rda = rn[ra], rd[ra]
+            for j in range(L):
+                q[j] = T * rna[s0 + j] + tc * rda[s0 + j]
+            for k in range(K):
+                ck = coef[a, k]
+                yk = Y[idx[a, k]]
+                for j in range(L):
+                    q[j] += ck * yk[j]
+            if a == 0:
+                for j in range(L):
+                    out[t0 + j] = q[j]
+            else:
+                for j in range(L):
+                    out[t0 + j] = max(out[t0 + j], q[j])
     return out
 
 
@@ -537,4 +597,7 @@ def warm_up() -> None:
     observation_scores(f, f2, i[:1], f[:1])
     observed_value(f2, i, i[:1], i[:1], f[:1], b)
     segment_distance(f2, f2[:1], f2[1:])
+    bilinear_splat(f2, f[:2], 2, 2)
+    i32 = np.zeros(2, np.int32)  # scipy's CSR index arrays
+    csr_mix(i32, i32[:1], f[:1], f2)
     band_distance(f2, f2[:1], f2[1:], f[:1])

@@ -284,6 +284,12 @@ def _shared_moves(
     return moves, mix
 
 
+def _mix(mix: sp.csr_matrix, per_move: np.ndarray) -> np.ndarray:
+    """``mix @ per_move`` (the same sums in the same order, :func:`~tvpomdp_hil.kernels.csr_mix`)."""
+    from ..kernels import csr_mix  # compiled: scipy's product costs more in its call than in its sums
+
+    return csr_mix(mix.indptr, mix.indices, mix.data, np.ascontiguousarray(per_move, dtype=float))
+
 
 class TTrend:
     """The ``T`` sequence a solver plans with: ``T̂`` plus its change since the previous call per
@@ -465,6 +471,7 @@ class GridTVPOMDP:
         self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
         self._layout: LocalLayout | None = None
         self._shared: dict[tuple, tuple] = {}
+        self._near_cache: dict[tuple, tuple] = {}  # near_waypoints' part per leg and frame
 
     @property
     def max_leg_m(self) -> float:
@@ -580,7 +587,16 @@ class GridTVPOMDP:
         g = self.gamma
 
         def G(steps: np.ndarray) -> np.ndarray:
-            return steps if g >= 1.0 else (1.0 - g**steps) / (1.0 - g)
+            if g >= 1.0:
+                return steps
+            # G(0) = 0 exactly: the power (the block's costliest call) only where the steps are not zero
+            # (every cell's distance outside H_safe, for a mission without a corridor)
+            nz = steps != 0.0
+            if nz.all():
+                return (1.0 - g**steps) / (1.0 - g)
+            out = np.zeros_like(steps)
+            out[nz] = (1.0 - g ** steps[nz]) / (1.0 - g)
+            return out
 
         kappa = self.waypoint_value / self.geometry.mean_spacing_m
         step_reward = np.where(met.outside_m > 0.0, rw.unsafe_step, rw.safe_step).astype(float)
@@ -668,28 +684,38 @@ class GridTVPOMDP:
         run — behind a turn the frame cannot follow, beyond the window, or simply the next one when
         even that is out of reach — is valued by distance in the terminal value.
         """
-        wps = np.asarray(self.mission.waypoints, float)
-        idx = np.arange(next_index, len(wps))
-        uv = grid.frame.to_frame(wps[idx])
+        frame = grid.frame
+        key = (next_index, frame.bearing_rad, *frame.origin.tolist())
+        hit = self._near_cache.get(key)
+        if hit is None:
+            # the waypoints in the frame depend on the leg and the frame only: kept while the window moves
+            wps = np.asarray(self.mission.waypoints, float)
+            idx = np.arange(next_index, len(wps))
+            uv = frame.to_frame(wps[idx])
+            # a leg the held frame can follow: its station rises by more than the reach radius and its
+            # bearing in the frame is within the actions' course span (±90° for the USV; ±30° for the
+            # rover, which cannot turn further in it). A rise within the radius (a leg near 90° to the
+            # frame, or exactly 90° up to the metres-to-degrees round trip of a mission file) is a turn:
+            # crossing the previous station all but crosses this one too, however far from it, and past
+            # the goal's station every row would be 'done' (value 0), so the plan would wait short of
+            # the corner
+            du = np.diff(uv[:, 0], prepend=-np.inf)
+            dv = np.diff(uv[:, 1], prepend=0.0)
+            rise_min = self.profile.reward.radius_m
+            rising = (du > rise_min) & (
+                np.abs(np.arctan2(dv, np.where(np.isfinite(du), du, 1.0))) <= self._max_offset + 1e-9
+            )
+            if len(self._near_cache) >= 8:  # the frames of the last few decisions (the leg's and the turned one)
+                self._near_cache.clear()
+            self._near_cache[key] = hit = (idx, uv, rising)
+        idx, uv, rising = hit
         reach = grid.u0 + self.n_along * self.cell + self.step_len_m + self.profile.reward.radius_m
-        # a leg the held frame can follow: its station rises by more than the reach radius and its
-        # bearing in the frame is within the actions' course span (±90° for the USV; ±30° for the rover,
-        # which cannot turn further in it). A rise within the radius (a leg near 90° to the frame, or
-        # exactly 90° up to the metres-to-degrees round trip of a mission file) is a turn: crossing the
-        # previous station all but crosses this one too, however far from it, and past the goal's
-        # station every row would be 'done' (value 0), so the plan would wait short of the corner
-        du = np.diff(uv[:, 0], prepend=-np.inf)
-        dv = np.diff(uv[:, 1], prepend=0.0)
-        rise_min = self.profile.reward.radius_m
-        rising = (du > rise_min) & (
-            np.abs(np.arctan2(dv, np.where(np.isfinite(du), du, 1.0))) <= self._max_offset + 1e-9
-        )
         ok = (uv[:, 0] <= reach) & rising
         n_near = int(np.argmin(ok)) if not ok.all() else idx.size
         values = self._values[idx[:n_near]]
         idx_all = idx[: n_near + 1]
         turn = n_near < idx.size and not bool(rising[n_near])
-        return _NearWaypoints(uv[:n_near], values, idx_all, int(idx_all[-1]), turn)
+        return _NearWaypoints(uv[:n_near].copy(), values, idx_all, int(idx_all[-1]), turn)
 
     def crossing_rewards(
         self,
@@ -740,12 +766,12 @@ class GridTVPOMDP:
                 u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
                 waypoints_uv, waypoint_values, self.aim_radii_m, offsets, columns, (at[0], col_of.ravel()),
             )
-            return mix @ per_move
+            return _mix(mix, per_move)
         per_move = waypoint_crossing_rewards(
             u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
             waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
         )
-        return (mix @ per_move.reshape(moves.shape[0], -1)).reshape(n_actions, *per_move.shape[1:])
+        return _mix(mix, per_move.reshape(moves.shape[0], -1)).reshape(n_actions, *per_move.shape[1:])
 
     # ------------------------------------------------------------------------------------ backups
 
