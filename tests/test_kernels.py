@@ -561,3 +561,21 @@ def test_resampled_belief_keeps_mass_and_mean_on_a_turned_grid() -> None:
     assert math.isclose(p.sum(), 1.0, rel_tol=1e-12)
     mean_uv = np.array([p.sum(axis=1) @ dst.u_centres, p.sum(axis=0) @ dst.v_centres])
     assert np.linalg.norm(dst.frame.to_enu(mean_uv) - b.mean_enu) < tm.cell_m
+
+
+def test_cell_distances_match_the_numpy_form() -> None:
+    """The value-to-go's distance from every cell centre to its row's target: the numpy form it replaced
+    (ENU centres by ``Grid.centres_enu``, then ``hypot``; commit 107760d) to rounding: the centres' sums
+    run without the fused multiply-adds BLAS may use."""
+    from tvpomdp_hil.kernels import cell_distances
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        frame = LegFrame(rng.normal(0.0, 500.0, 2), float(rng.uniform(-math.pi, math.pi)))
+        g = Grid(frame, 2.0 * int(rng.integers(-200, 200)), 2.0 * int(rng.integers(-200, 200)), 2.0, 23, 17)
+        targets = rng.normal(0.0, 500.0, (g.n_along, 2))
+        d = g.centres_enu() - targets[:, None, :]
+        want = np.hypot(d[..., 0], d[..., 1]).ravel()
+        got = cell_distances(g.u_centres, g.v_centres, frame.axes, frame.origin, targets)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+        assert np.unique(np.round(got, 6)).size > g.n_along  # distances vary along each row, not one per row

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
-    "backup_cells", "backup_max", "band_distance", "bilinear_splat", "crossing_runs", "csr_mix", "dilate_rows", "observation_scores",
+    "backup_cells", "backup_max", "band_distance", "bilinear_splat", "cell_distances", "crossing_runs", "csr_mix", "dilate_rows", "observation_scores",
     "observed_value", "push_mass", "root_values", "row_hull", "segment_distance", "warm_up",
 ]
 
@@ -208,6 +208,25 @@ def bilinear_splat(f: np.ndarray, w: np.ndarray, na: int, nc: int) -> np.ndarray
             part[ii * nc + jj] += w[t] * (si * sj)
         for i in range(size):
             out[i] += part[i]
+    return out
+
+
+@njit(cache=True)
+def cell_distances(
+    u: np.ndarray, v: np.ndarray, axes: np.ndarray, origin: np.ndarray, targets: np.ndarray
+) -> np.ndarray:
+    """Distance (m) from each cell centre ``(u[i], v[j])`` of a grid in a frame (rows of ``axes``: its
+    ``e_u``, ``e_v`` in ENU; ``origin`` ENU) to its row's ENU point ``targets[i]``, flat ``(len(u)·len(v),)``:
+    the centre in ENU as :meth:`~tvpomdp_hil.model.LegFrame.to_enu` gives it (to rounding: no fused
+    multiply-add here), then ``hypot``."""
+    nu, nv = u.size, v.size
+    out = np.empty(nu * nv)
+    for i in range(nu):
+        ue, un = u[i] * axes[0, 0], u[i] * axes[0, 1]
+        for j in range(nv):
+            e = (ue + v[j] * axes[1, 0]) + origin[0]
+            n = (un + v[j] * axes[1, 1]) + origin[1]
+            out[i * nv + j] = math.hypot(e - targets[i, 0], n - targets[i, 1])
     return out
 
 
@@ -598,6 +617,7 @@ def warm_up() -> None:
     observed_value(f2, i, i[:1], i[:1], f[:1], b)
     segment_distance(f2, f2[:1], f2[1:])
     bilinear_splat(f2, f[:2], 2, 2)
+    cell_distances(f[:2], f[:2], f2, f[:2], f2)
     i32 = np.zeros(2, np.int32)  # scipy's CSR index arrays
     csr_mix(i32, i32[:1], f[:1], f2)
     band_distance(f2, f2[:1], f2[1:], f[:1])

@@ -562,14 +562,17 @@ class GridTVPOMDP:
     ) -> LocalLayout:
         na, nc, m, c = self.n_along, self.n_cross, self.margin, self.cell
         padded = Grid(grid.frame, grid.u0 - m * c, grid.v0 - m * c, c, na + 2 * m, nc + 2 * m)
-        centres = padded.centres_enu()
-        pts = centres.reshape(-1, 2)
         centre = grid.frame.to_enu(np.array([grid.u0 + 0.5 * na * c, grid.v0 + 0.5 * nc * c]))
         radius = 0.5 * math.hypot(na + 2 * m, nc + 2 * m) * c
         near = self.near_waypoints(grid, progress.next_index)
         ci, cj = self._coarse_i, self._coarse_j
+        # ENU centres of the coarse cells only: the value-to-go's distances on every cell come from the
+        # frame coordinates (:func:`~tvpomdp_hil.kernels.cell_distances`)
+        uv = np.empty((ci.size, cj.size, 2))
+        uv[..., 0] = padded.u_centres[ci][:, None]
+        uv[..., 1] = padded.v_centres[cj][None, :]
         coarse = self.geometry.metrics(
-            centres[np.ix_(ci, cj)].reshape(-1, 2), progress.next_index, centre, radius,
+            grid.frame.to_enu(uv.reshape(-1, 2)), progress.next_index, centre, radius,
             through_index=near.through_index,
         )
 
@@ -581,7 +584,7 @@ class GridTVPOMDP:
         if coarse.corridor_m is not None:
             outside = np.maximum(up(coarse.corridor_m) - self.geometry.half_width_m, 0.0)
         else:
-            outside = np.zeros(pts.shape[0])
+            outside = np.zeros(padded.size)
         met = PathMetrics(up(coarse.cross_track_m), up(coarse.remaining_m), outside)
         rw = self.profile.reward
         g = self.gamma
@@ -611,16 +614,20 @@ class GridTVPOMDP:
         target = near.idx_all[np.minimum(j0, near.idx_all.size - 1)]
         row_target = np.repeat(target, padded.n_cross)
         if self.waypoint_value > 0.0:
+            from ..kernels import cell_distances  # compiled: one pass, no (P, 2) centres
+
             wps = np.asarray(self.mission.waypoints, float)
-            d = pts.reshape(padded.n_along, padded.n_cross, 2) - wps[target][:, None, :]
-            togo = np.hypot(d[..., 0], d[..., 1]).ravel()
+            f = grid.frame
+            togo = cell_distances(padded.u_centres, padded.v_centres, f.axes, f.origin, wps[target])
             n_rem = (togo + self._stations[-1] - self._stations[row_target]) / self.step_len_m
             future = g ** (togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
         else:
             # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
             # the distance-to-go is the path length left from the cell's nearest point of the path, or,
             # for a mission whose value_to_go is "geodesic", the shortest route's length through H_safe
-            n_rem = (met.remaining_m if self.geodesic is None else self.geodesic(pts)) / self.step_len_m
+            n_rem = (
+                met.remaining_m if self.geodesic is None else self.geodesic(padded.centres_enu().reshape(-1, 2))
+            ) / self.step_len_m
             future = g**n_rem * rw.goal
         terminal = (
             rw.safe_step * G(n_rem)
