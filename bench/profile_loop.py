@@ -4,7 +4,7 @@
     .venv/bin/python bench/profile_loop.py report RAW.txt
     .venv/bin/python bench/profile_loop.py codec [--frames 20000]
     .venv/bin/python bench/profile_loop.py speed [--scenarios usv-s2 rover-s2] [--transports process inproc]
-    PYTHONHASHSEED=0 .venv/bin/python bench/profile_loop.py sweep-run [--scenario usv-s2] [--planner mpse] [--seed 0]
+    PYTHONHASHSEED=0 .venv/bin/python bench/profile_loop.py sweep-run [--scenario usv-s2] [--planner mpse] [--seed 0] [--preload]
 
 ``run`` records ``tvpomdp-hil demo --scenario S`` (lockstep, its own SITL process) with ``py-spy record
 --subprocesses --idle --format raw`` at 100 Hz (py-spy must be installed: ``.venv/bin/pip install
@@ -23,7 +23,8 @@ With ``-- --transport inproc`` after ``run`` everything is one process, and the 
 under ``sitl (in-process)`` categories of the controller. ``sweep-run`` flies one run of the
 experiment sweep in this process (``experiment.worker.run_one``: the in-process SITL, the mission, the
 replay re-check of its log) and prints its CPU time with its metrics, to compare two trees with
-``PYTHONPATH=<tree>`` (imports included, the same in both). Figures only.
+``PYTHONPATH=<tree>`` (imports included; ``--preload`` first imports what the sweep's fork server
+imports once, :data:`~tvpomdp_hil.experiment.worker.PRELOAD`, so the CPU is a forked run's). Figures only.
 """
 
 from __future__ import annotations
@@ -264,9 +265,16 @@ def codec(frames: int) -> None:
         print(f"{'signed' if sign else 'unsigned':10s} {pack_us:14.1f} {parse_us:15.1f}")
 
 
-def sweep_run(scenario: str, planner: str, seed: int, out: Path, duration_s: float | None = None) -> None:
+def sweep_run(scenario: str, planner: str, seed: int, out: Path, duration_s: float | None = None,
+              preload: bool = False) -> None:
+    import importlib
+
     from tvpomdp_hil.experiment.spec import plan_runs, select_scenarios
-    from tvpomdp_hil.experiment.worker import run_one
+    from tvpomdp_hil.experiment.worker import PRELOAD, run_one
+
+    if preload:  # as the sweep's fork server: these imports are not a forked run's cost
+        for name in PRELOAD:
+            importlib.import_module(name)
 
     entries = [s for s in select_scenarios("all", []) if s.name == scenario]
     if not entries:
@@ -277,7 +285,7 @@ def sweep_run(scenario: str, planner: str, seed: int, out: Path, duration_s: flo
     cpu = time.process_time() - c0
     keys = ("status", "mae", "waypoints_reached", "cost", "fixes", "decisions", "replay_matches", "duration_s")
     print(json.dumps({"run": spec.run_id, "cpu_s": round(cpu, 2), **{k: row.get(k) for k in keys},
-                      "load": round(os.getloadavg()[0], 2)}))
+                      "preloaded": preload, "load": round(os.getloadavg()[0], 2)}))
 
 
 def main() -> None:
@@ -301,9 +309,11 @@ def main() -> None:
     sw.add_argument("--seed", type=int, default=0)
     sw.add_argument("--out", type=Path, default=Path("/tmp/tvpomdp-sweep-run"))
     sw.add_argument("--duration", type=float, help="mission time limit in s (default: the scenario's)")
+    sw.add_argument("--preload", action="store_true",
+                    help="import the sweep fork server's modules (worker.PRELOAD) before the clock starts")
     args = ap.parse_args()
     if args.verb == "sweep-run":
-        sweep_run(args.scenario, args.planner, args.seed, args.out, args.duration)
+        sweep_run(args.scenario, args.planner, args.seed, args.out, args.duration, args.preload)
     elif args.verb == "run":
         run(args.scenario, args.out, args.extra)
     elif args.verb == "report":

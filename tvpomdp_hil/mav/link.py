@@ -31,7 +31,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from tvpomdp_hil.errors import LinkError
 from tvpomdp_hil.mav.dialect import mavlink, new_parser
@@ -44,9 +44,11 @@ Tap = Callable[["RawFrame"], None]
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, the MAVLink signing timestamp epoch
 
 
-@dataclass(frozen=True, slots=True)
-class RawFrame:
-    """One MAVLink frame as it went over the wire; ``monotonic_ns`` is the arrival/send time."""
+class RawFrame(NamedTuple):
+    """One MAVLink frame as it went over the wire; ``monotonic_ns`` is the arrival/send time.
+
+    A NamedTuple (immutable, built ~4x faster than a frozen dataclass): one is made per frame tapped.
+    """
 
     direction: Direction
     data: bytes
