@@ -579,3 +579,45 @@ def test_cell_distances_match_the_numpy_form() -> None:
         got = cell_distances(g.u_centres, g.v_centres, frame.axes, frame.origin, targets)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
         assert np.unique(np.round(got, 6)).size > g.n_along  # distances vary along each row, not one per row
+
+
+@pytest.mark.parametrize(("n_terms", "entries"), [(3, 4), (2, 4), (4, 3), (3, 2)])
+def test_backup_kernel_matches_the_numpy_form_on_random_inputs(n_terms: int, entries: int) -> None:
+    """``backup_max`` against the numpy backup of ``_ref_values_after_root`` (gather per move, then the
+    actions' mix and their max), on random moves with fewer entries than the widest and actions of
+    ``n_terms`` moves: the general loops and the one-pass ones (4 entries, 3 moves) alike."""
+    from tvpomdp_hil.kernels import backup_max
+
+    rng = np.random.default_rng(10 * n_terms + entries)
+    na, nc, mg = 9, 11, 2
+    pw = nc + 2 * mg
+    P = (na + 2 * mg) * pw
+    ii, jj = np.meshgrid(np.arange(na), np.arange(nc), indexing="ij")
+    interior = ((ii + mg) * pw + (jj + mg)).ravel()
+    M, A = 7, 5
+    move_n = rng.integers(1, entries + 1, M)
+    move_n[0] = entries
+    move_off = np.zeros((M, entries), np.int64)
+    move_w = np.zeros((M, entries))
+    for m in range(M):
+        k = int(move_n[m])
+        reach = (np.arange(-mg, mg + 1)[:, None] * pw + np.arange(-mg, mg + 1)).ravel()
+        move_off[m, :k] = np.sort(rng.choice(reach, k, replace=False))
+        move_w[m, :k] = rng.random(k)
+    idx = rng.integers(0, M, (A, n_terms))
+    coef = rng.random((A, n_terms))
+    rn, rd = rng.normal(0.0, 1.0, (A + 2, na * nc)), rng.normal(0.0, 1.0, (A + 2, na * nc))
+    rows = rng.permutation(A + 2)[:A]
+    W = rng.normal(0.0, 10.0, P)
+    cells = np.sort(rng.choice(na * nc, 60, replace=False))  # runs broken inside rows and at their ends
+    T = 0.37
+    Y = np.zeros((M, cells.size))
+    for m in range(M):
+        for e in range(int(move_n[m])):
+            Y[m] += move_w[m, e] * W[interior[cells] + move_off[m, e]]
+    q = T * rn[rows][:, cells] + (1.0 - T) * rd[rows][:, cells]
+    for k in range(n_terms):
+        q += coef[:, k, None] * Y[idx[:, k]]
+    got = backup_max(W, interior, cells, move_off, move_w, move_n, idx, coef, rn, rd, rows, T)
+    assert np.array_equal(got, q.max(axis=0))
+    assert np.unique(np.argmax(q, axis=0)).size > 1  # different actions win at different cells

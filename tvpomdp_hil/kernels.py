@@ -257,10 +257,13 @@ def backup_max(
     ``max_a [T·rn[rows[a], s] + (1−T)·rd[rows[a], s] + Σ_k coef[a,k]·Y[idx[a,k], s]]`` with ``Y[m, s]``
     move ``m``'s gather ``Σ_e move_w[m,e]·W[interior[s] + move_off[m,e]]`` from the padded values ``W``.
     Each sum is formed term by term in the order of the sparse product and the numpy mix it
-    replaces (``tests/test_kernels.py``). The work runs by runs of cells consecutive in a window row
-    (consecutive padded cells too): every move's gather and every action's mix of one run, so that
-    what a run reads and writes stays in the first-level cache and the inner loops run over
-    contiguous memory."""
+    replaces (``tests/test_kernels.py``).
+
+    The work runs by runs of cells consecutive in a window row (consecutive padded cells too):
+    every move's gather and every action's mix of one run, so that what a run touches stays in the
+    first-level cache. The loops index slices (non-negative indices, which numba need not wrap, so
+    LLVM vectorises them), and a move of 4 entries and an action of 3 moves (the shipped profiles')
+    sum all their terms in one pass, in the same order."""
     M = move_off.shape[0]
     n = cells.size
     A, K = idx.shape
@@ -286,29 +289,50 @@ def backup_max(
         b = interior[cells[t0]]
         s0 = cells[t0]
         for m in range(M):
-            ym = Y[m]
-            for j in range(L):
-                ym[j] = 0.0
+            ym = Y[m, :L]
+            if move_n[m] == 4:
+                w0, w1, w2, w3 = move_w[m, 0], move_w[m, 1], move_w[m, 2], move_w[m, 3]
+                g0 = W[b + move_off[m, 0] : b + move_off[m, 0] + L]
+                g1 = W[b + move_off[m, 1] : b + move_off[m, 1] + L]
+                g2 = W[b + move_off[m, 2] : b + move_off[m, 2] + L]
+                g3 = W[b + move_off[m, 3] : b + move_off[m, 3] + L]
+                for j in range(L):
+                    ym[j] = (((0.0 + w0 * g0[j]) + w1 * g1[j]) + w2 * g2[j]) + w3 * g3[j]
+                continue
+            ym[:] = 0.0
             for e in range(move_n[m]):
                 w, o = move_w[m, e], b + move_off[m, e]
+                src = W[o : o + L]
                 for j in range(L):
-                    ym[j] += w * W[o + j]
+                    ym[j] += w * src[j]
+        o_r = out[t0:t1]
+        qr = q[:L]
         for a in range(A):
             ra = rows[a]
-            rna, rda = rn[ra], rd[ra]
+            rna = rn[ra, s0 : s0 + L]
+            rda = rd[ra, s0 : s0 + L]
+            if K == 3:
+                c0, c1, c2 = coef[a, 0], coef[a, 1], coef[a, 2]
+                y0, y1, y2 = Y[idx[a, 0], :L], Y[idx[a, 1], :L], Y[idx[a, 2], :L]
+                if a == 0:
+                    for j in range(L):
+                        o_r[j] = (((T * rna[j] + tc * rda[j]) + c0 * y0[j]) + c1 * y1[j]) + c2 * y2[j]
+                else:
+                    for j in range(L):
+                        o_r[j] = max(o_r[j], (((T * rna[j] + tc * rda[j]) + c0 * y0[j]) + c1 * y1[j]) + c2 * y2[j])
+                continue
             for j in range(L):
-                q[j] = T * rna[s0 + j] + tc * rda[s0 + j]
+                qr[j] = T * rna[j] + tc * rda[j]
             for k in range(K):
                 ck = coef[a, k]
-                yk = Y[idx[a, k]]
+                yk = Y[idx[a, k], :L]
                 for j in range(L):
-                    q[j] += ck * yk[j]
+                    qr[j] += ck * yk[j]
             if a == 0:
-                for j in range(L):
-                    out[t0 + j] = q[j]
+                o_r[:] = qr
             else:
                 for j in range(L):
-                    out[t0 + j] = max(out[t0 + j], q[j])
+                    o_r[j] = max(o_r[j], qr[j])
     return out
 
 
