@@ -3,9 +3,13 @@
 Why compiled: the waypoint-crossing rewards and the backups' action mix are a few loops over
 (outcome, waypoint, row, radius) and (action, cell, move) whose numpy forms materialise every
 intermediate as a full array (a crossing list of ~10⁵ entries, gathered ``(A, S)`` copies per move)
-and run a dozen passes over each; as one loop each they touch every element once. Each kernel does
-the same arithmetic per element, in the same order, as the numpy expression it replaces, so the
-results are bit-identical (``tests/test_kernels.py`` keeps the numpy forms as references).
+and run a dozen passes over each; as one loop each they touch every element once. The layout's path
+metrics, its cell-to-target distances, the belief's resample and the crossing rewards' action mix are
+compiled for the same reason (small arrays, where numpy's per-call cost outweighs the work). Each
+kernel does the same arithmetic per element, in the same order, as the numpy expression it replaces,
+so the results are bit-identical (``tests/test_kernels.py`` keeps the numpy forms as references) —
+except :func:`root_values` (its sums in another order than numpy's pairwise sum and BLAS) and
+:func:`cell_distances` (the ENU centre without BLAS's fused multiply-adds), equal to rounding.
 
 Imported only by the functions that use it, so that a process that never plans (the SITL, a
 replay, ``--help``) does not pay numba's import. The first call in a fresh checkout compiles the
