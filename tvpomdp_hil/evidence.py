@@ -9,8 +9,8 @@ The disturbance
 The evidence of a step
     1. *Track filter.* Every fix goes through a constant-velocity Kalman filter
        (:class:`TrackFilter`: state east, north, v_east, v_north; measurement = fix with ``R = σ² I``;
-       ``Q`` from a white-acceleration model, as filterpy's ``Q_discrete_white_noise``). It gives the controller its filtered position and
-       velocity, and it gates fixes (NaN, time going backwards, a jump no vehicle of this top speed
+       ``Q`` from a white-acceleration model, as filterpy's ``Q_discrete_white_noise``). It gives
+       the controller its filtered position and velocity, and it gates fixes (NaN, time going backwards, a jump no vehicle of this top speed
        could make). Its velocity is *not* used as the evidence: to follow speed changes and turns it
        must forget, and a filter that forgets resolves the course worse than a fit of the whole
        step. Measured on straight runs: USV 2.5 m/s, 10 s, acceleration noise 0.5 m/s²: 2.7° from
@@ -313,11 +313,12 @@ class TrackFilter:
     ``P = (I − KH) P (I − KH)ᵀ + K R Kᵀ``), written out per axis.
 
     Hand-written, not filterpy, for speed: filterpy runs 4×4 numpy products and a matrix inverse per
-    fix (~60 µs). With ``R = σ² I``, the same diagonal initial ``P`` on both axes and
+    fix (predict + update 34–51 µs of CPU against 1.3–2.3 µs here, load ~3.5). With ``R = σ² I``, the same diagonal initial ``P`` on both axes and
     ``Q_discrete_white_noise(block_size=2)``, east and north never couple, and both share one 2×2
     covariance (it does not depend on the fixes), so the filter is one covariance update and two
     scalar state updates. ``Q`` is filterpy's ``Q_discrete_white_noise(dim=2)`` written out (three
-    products), so a run does not import filterpy and, with it, scipy.stats (~1 s of start-up).
+    products), so a run does not import filterpy and, with it, scipy.stats (0.44 s of CPU on top of
+    the run's other imports, bench/PROFILE.md).
     ``tests/test_track_filter.py`` keeps filterpy's filter as the reference (state and covariance
     within 1e-9 on recorded fixes, ``Q`` exact).
     """
