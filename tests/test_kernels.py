@@ -67,9 +67,12 @@ def _ref_capsule_interval(x, k, du, dv, radii):  # type: ignore[no-untyped-def]
 
 def _ref_crossing_rewards(  # type: ignore[no-untyped-def]
     u_rows, grid, displacements, outcome_action, outcome_weight, n_actions, waypoints_uv, waypoint_values,
-    radius_m, segment_offsets=None, columns=None, pick=None,
+    radius_m, segment_offsets=None, columns=None, pick=None, *, moves=None, scratch=None,
 ):
-    """``waypoint_crossing_rewards`` as it was in numpy (commit b8d9346); ``pick`` indexes its result."""
+    """``waypoint_crossing_rewards`` as it was in numpy (commit b8d9346); ``pick`` indexes its result.
+    ``moves`` and ``scratch`` (the per-move set-up and the work arrays the planner reuses) are
+    ignored: this form computes everything from the other arguments."""
+    del moves, scratch
     if pick is not None:
         full = _ref_crossing_rewards(
             u_rows, grid, displacements, outcome_action, outcome_weight, n_actions, waypoints_uv,
@@ -321,6 +324,39 @@ def test_crossing_kernel_matches_the_numpy_form_on_random_inputs(seed: int) -> N
             got = model.waypoint_crossing_rewards(rows, g, disp, act, wt, 4, wps, vals, r, **extra)
             want = _ref_crossing_rewards(rows, g, disp, act, wt, 4, wps, vals, r, **extra)
             assert np.array_equal(got, want), extra
+
+
+def test_crossing_scratch_and_moves_give_the_fresh_result() -> None:
+    """One scratch through calls of different sizes (full rows, columns, picks) and a per-move set-up
+    built once give what fresh arrays give, bit for bit; the kernel leaves the accumulators zero; a
+    set-up built from other arrays is refused."""
+    rng = np.random.default_rng(7)
+    g = Grid(LegFrame(np.zeros(2), 0.3), -4.0, -8.0, 1.0, 14, 16)
+    K = 9
+    ang, L = rng.uniform(-1.7, 1.7, K), rng.uniform(0.0, 12.0, K)
+    disp = np.stack([L * np.cos(ang), L * np.sin(ang)], -1)
+    act, wt, offsets = rng.integers(0, 4, K), rng.random(K), rng.normal(0.0, 1.0, (K, 2))
+    wps = np.stack([rng.uniform(-4, 15, 6), rng.uniform(-8, 8, 6)], -1)
+    vals, radii = rng.uniform(1, 10, 6), np.sort(rng.uniform(0.5, 4.0, 3))
+    setup = model.crossing_moves(disp, act, wt, g.cell_m, offsets)
+    scratch = model.CrossingScratch()
+    nonzero = 0
+    for t in range(6):
+        rows = np.sort(rng.choice(g.n_along, int(rng.integers(3, 14)), replace=False))
+        extra: dict = {}
+        if t % 2:
+            cols = np.sort(rng.choice(g.n_cross, int(rng.integers(2, 9)), replace=False))
+            extra = {"columns": cols, "pick": (rng.integers(0, rows.size, 11), rng.integers(0, cols.size, 11))}
+        args = (rows, g, disp, act, wt, 4, wps, vals, radii, offsets)
+        want = model.waypoint_crossing_rewards(*args, **extra)
+        got = model.waypoint_crossing_rewards(*args, **extra, moves=setup, scratch=scratch)
+        assert np.array_equal(got, want)
+        nonzero += int(np.count_nonzero(got))
+        s, e, touched, _ = scratch.arrays(0, 0, 0)
+        assert not s.any() and not e.any() and not touched.any()
+    assert nonzero > 0
+    with pytest.raises(ValueError, match="moves were built from other"):
+        model.waypoint_crossing_rewards(rows, g, disp.copy(), act, wt, 4, wps, vals, radii, offsets, moves=setup)
 
 
 # ------------------------------------------------------------------------------ TA-PBVI

@@ -94,6 +94,7 @@ def crossing_runs(
     wps: np.ndarray, wp_values: np.ndarray, weight: np.ndarray, action: np.ndarray,
     radii: np.ndarray, seg_off: np.ndarray, v0: float, c: float, nc: int, n_actions: int,
     columns: np.ndarray, pick_row: np.ndarray, pick_col: np.ndarray,
+    starts: np.ndarray, ends: np.ndarray, touched: np.ndarray, out: np.ndarray,
 ) -> np.ndarray:
     """The result of :func:`tvpomdp_hil.model.waypoint_crossing_rewards`, flat:
     ``(n_actions · n_rows · n_out,)``, the running sum of the runs' starts and ends; or, with
@@ -107,15 +108,17 @@ def crossing_runs(
     two accumulators (run starts, run ends) as its two ``bincount`` calls do. ``seg_off`` ``(K, 2)``
     moves each segment for the radius test (zeros: none); ``columns`` (sorted, distinct; empty: every
     column) cuts each run to those columns.
+
+    Work arrays from the caller, reused across calls (fresh ones this size would be fresh pages, see
+    :class:`tvpomdp_hil.model.CrossingScratch`): ``starts``, ``ends`` (at least ``n_actions · n_rows ·
+    (n_out + 1)``) and ``touched`` (at least ``n_actions · n_rows``) all zero on entry, and left zero
+    again; the result is written to the front of ``out`` (at least its size), and that view returned.
     """
     nr = uc.size
     n_rad = radii.size
     cut = columns.size > 0
     n_out = columns.size if cut else nc
-    n = n_actions * nr * (n_out + 1)
-    starts = np.zeros(n)
-    ends = np.zeros(n)
-    touched = np.zeros(n_actions * nr, np.bool_)  # row blocks that any run starts or ends in
+    # touched: the row blocks that any run starts or ends in
     K, W = du.size, wps.shape[0]
     spans = np.empty((2, 2, K, W), np.int64)
     for w in range(W):
@@ -160,20 +163,24 @@ def crossing_runs(
                         touched[base // (n_out + 1)] = True
     # every run closes inside its own row block, so one flat running sum fills them all; the spare
     # column of each row (where its last runs end) is left out of the result. A block no run touches
-    # adds nothing: it holds the sum carried in (zero up to the rounding of the blocks before it)
+    # adds nothing: it holds the sum carried in (zero up to the rounding of the blocks before it).
+    # The accumulators are zeroed behind the sum (only touched blocks hold anything)
     row = np.empty(n_out)
     n_pick = pick_row.size
     if n_pick > 0:
-        out = np.empty(n_actions * n_pick)
+        res = out[: n_actions * n_pick]
         at_row = [np.flatnonzero(pick_row == r) for r in range(nr)]
     else:
-        out = np.empty(n_actions * nr * n_out)
+        res = out[: n_actions * nr * n_out]
     acc = 0.0
     for b in range(n_actions * nr):
         if touched[b]:
+            touched[b] = False
             i = b * (n_out + 1)
             for j in range(n_out + 1):
                 acc += starts[i + j] - ends[i + j]
+                starts[i + j] = 0.0
+                ends[i + j] = 0.0
                 if j < n_out:
                     row[j] = acc
         else:
@@ -181,10 +188,10 @@ def crossing_runs(
         if n_pick > 0:
             a, r = divmod(b, nr)
             for p in at_row[r]:
-                out[a * n_pick + p] = row[pick_col[p]]
+                res[a * n_pick + p] = row[pick_col[p]]
         else:
-            out[b * n_out : (b + 1) * n_out] = row
-    return out
+            res[b * n_out : (b + 1) * n_out] = row
+    return res
 
 
 @njit(cache=True)
@@ -634,7 +641,10 @@ def warm_up() -> None:
     ``int`` and ``float`` scalars, as the planners' own calls)."""
     f, i, b = np.zeros(4), np.zeros(4, np.int64), np.zeros(4, np.bool_)
     f2, i2 = np.zeros((2, 2)), np.zeros((2, 2), np.int64)
-    crossing_runs(f, f, f, f, f, f, f, f, b, b, f2, f, f, i[:2], f, f2, 0.0, 1.0, 2, 1, i, i, i)
+    crossing_runs(  # work arrays sized for these 4 rows, 1 action, 4 columns, 4 picks
+        f, f, f, f, f, f, f, f, b, b, f2, f, f, i[:2], f, f2, 0.0, 1.0, 2, 1, i, i, i,
+        np.zeros(20), np.zeros(20), np.zeros(4, np.bool_), np.empty(16),
+    )
     backup_max(f, i, i[:1], i2, f2, i[:2], i2, f2, f2, f2, i[:2], 0.5)
     lo, hi = row_hull(i[:1], 2, 2)
     lo, hi = dilate_rows(lo, hi, np.zeros((1, 3), np.int64))

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -58,6 +59,8 @@ from .profiles import Action, VehicleProfile
 
 __all__ = [
     "DEVIATION_KINDS",
+    "CrossingMoves",
+    "CrossingScratch",
     "Grid",
     "LegFrame",
     "Stencil",
@@ -65,6 +68,7 @@ __all__ = [
     "deviation_quadrature",
     "gps_likelihood",
     "kernel_matrix",
+    "crossing_moves",
     "motion_stencils",
     "splat_stencil",
     "step_cost_cells",
@@ -429,6 +433,91 @@ def gps_likelihood(grid: Grid, fix_enu: np.ndarray, sigma_m: float) -> tuple[np.
 # rewards
 
 
+class CrossingMoves(NamedTuple):
+    """The per-move set-up of :func:`waypoint_crossing_rewards`, which depends only on the outcomes,
+    their segment offsets and the cell size (:func:`crossing_moves`): a caller that passes the same
+    outcomes every decision (a planner's fixed action set) builds it once. It keeps the arrays it was
+    built from, which the call checks by identity."""
+
+    displacements: np.ndarray
+    outcome_action: np.ndarray
+    outcome_weight: np.ndarray
+    segment_offsets: np.ndarray | None
+    cell_m: float
+    du: np.ndarray  # (K,) along-track displacement (m)
+    dv: np.ndarray  # (K,) cross-track displacement (m)
+    fl: np.ndarray  # (K,) ⌊du / c⌋
+    frac: np.ndarray  # (K,) du / c − ⌊du / c⌋
+    cu: np.ndarray  # (K,) the move's direction (unit; (du, dv) / 1 for a zero move)
+    cv: np.ndarray
+    length: np.ndarray  # (K,) its length (m)
+    ok_u: np.ndarray  # (K,) bool: cu is not (near) zero
+    ok_v: np.ndarray
+    offsets: np.ndarray  # (K, 2) segment offsets (zeros: none)
+    weight: np.ndarray  # (K,) float outcome weights
+    action: np.ndarray  # (K,) int64 result rows
+
+    def built_from(
+        self, displacements: np.ndarray, outcome_action: np.ndarray, outcome_weight: np.ndarray,
+        segment_offsets: np.ndarray | None, cell_m: float,
+    ) -> bool:
+        """Whether these are the very arrays (and the cell size) it was built from."""
+        return (
+            self.displacements is displacements and self.outcome_action is outcome_action
+            and self.outcome_weight is outcome_weight and self.segment_offsets is segment_offsets
+            and self.cell_m == cell_m
+        )
+
+
+def crossing_moves(
+    displacements: np.ndarray, outcome_action: np.ndarray, outcome_weight: np.ndarray, cell_m: float,
+    segment_offsets: np.ndarray | None = None,
+) -> CrossingMoves:
+    """The per-move set-up of :func:`waypoint_crossing_rewards` for these outcomes on cells of ``cell_m``."""
+    du = displacements[:, 0]
+    e = du / cell_m
+    fl = np.floor(e)
+    frac = e - fl
+    # per move: length and direction; a (near) zero component degenerates the capsule's band
+    dv = np.ascontiguousarray(displacements[:, 1], dtype=float)
+    L = np.hypot(du, dv)
+    Ls = np.where(L > 0, L, 1.0)
+    cu, cv = du / Ls, dv / Ls
+    offsets = np.zeros((du.size, 2)) if segment_offsets is None else np.asarray(segment_offsets, float)
+    return CrossingMoves(
+        displacements, outcome_action, outcome_weight, segment_offsets, float(cell_m),
+        np.ascontiguousarray(du, dtype=float), dv, fl, frac, cu, cv, L, np.abs(cu) > 1e-12,
+        np.abs(cv) > 1e-12, np.ascontiguousarray(offsets, dtype=float),
+        np.ascontiguousarray(outcome_weight, dtype=float), np.ascontiguousarray(outcome_action, dtype=np.int64),
+    )
+
+
+class CrossingScratch:
+    """Work arrays of :func:`waypoint_crossing_rewards` kept between calls: its two run accumulators,
+    the touched-row flags and the result (~0.3 MB each for a planner's layout or root). Hand-kept
+    rather than left to the allocator: glibc serves a fresh array that large from fresh pages (an
+    ``mmap``, or a heap top it trimmed back to the system), and their page faults cost more than the
+    kernel's arithmetic. The kernel leaves the accumulators zero for the next call. A result computed
+    with a scratch is a view of its buffer, valid until the next call with the same scratch; one
+    scratch serves one caller at a time."""
+
+    def __init__(self) -> None:
+        self._starts = np.zeros(0)
+        self._ends = np.zeros(0)
+        self._touched = np.zeros(0, np.bool_)
+        self._out = np.empty(0)
+
+    def arrays(self, n_acc: int, n_blocks: int, n_res: int) -> tuple[np.ndarray, ...]:
+        """``(starts, ends, touched, out)`` of at least these sizes (grown, zeroed, when short)."""
+        if self._starts.size < n_acc:
+            self._starts, self._ends = np.zeros(n_acc), np.zeros(n_acc)
+        if self._touched.size < n_blocks:
+            self._touched = np.zeros(n_blocks, np.bool_)
+        if self._out.size < n_res:
+            self._out = np.empty(n_res)
+        return self._starts, self._ends, self._touched, self._out
+
+
 def waypoint_crossing_rewards(
     u_rows: np.ndarray,
     grid: Grid,
@@ -442,6 +531,9 @@ def waypoint_crossing_rewards(
     segment_offsets: np.ndarray | None = None,
     columns: np.ndarray | None = None,
     pick: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    moves: CrossingMoves | None = None,
+    scratch: CrossingScratch | None = None,
 ) -> np.ndarray:
     """Expected waypoint reward of one step from each cell, per action: ``(n_actions, len(u_rows), n_cross)``.
 
@@ -466,6 +558,10 @@ def waypoint_crossing_rewards(
     at the root needs a few of ``n_cross``); the sums agree with the full result to rounding.
     ``pick`` (positions in ``u_rows``, positions in ``columns``; with ``columns``) returns only those
     cells, ``(n_actions, len(pick[0]))``: the same values as indexing the result with them.
+    ``moves`` (optional): :func:`crossing_moves` of these very outcome arrays, segment offsets and
+    the grid's cell size, built once by a caller that repeats them (else built here; other arrays
+    raise ``ValueError``). ``scratch`` (optional): work arrays reused across calls
+    (:class:`CrossingScratch`); the result is then a view of its buffer.
     """
     radii = np.atleast_1d(np.asarray(radius_m, dtype=float)).ravel()
     rows = np.asarray(u_rows, dtype=np.int64)
@@ -480,33 +576,32 @@ def waypoint_crossing_rewards(
     uc = grid.u_centres[rows]
     if np.any(np.diff(uc) < 0):
         raise ValueError("u_rows must be sorted")
-    du = displacements[:, 0]
     c = grid.cell_m
-    e = du / c
-    fl = np.floor(e)
-    frac = e - fl
-    # per move: length and direction; a (near) zero component degenerates the capsule's band
-    dv = np.ascontiguousarray(displacements[:, 1], dtype=float)
-    L = np.hypot(du, dv)
-    Ls = np.where(L > 0, L, 1.0)
-    cu, cv = du / Ls, dv / Ls
-    offsets = np.zeros((du.size, 2)) if segment_offsets is None else np.asarray(segment_offsets, float)
+    if moves is None:
+        moves = crossing_moves(displacements, outcome_action, outcome_weight, c, segment_offsets)
+    elif not moves.built_from(displacements, outcome_action, outcome_weight, segment_offsets, c):
+        raise ValueError("moves were built from other outcome arrays, segment offsets or cell size than these")
     cols = np.zeros(0, np.int64) if columns is None else np.ascontiguousarray(columns, dtype=np.int64)
     none = np.zeros(0, np.int64)
     pick_row, pick_col = (none, none) if pick is None else (np.asarray(p, dtype=np.int64).ravel() for p in pick)
+    n_res = n_actions * (nr * n_out if pick is None else pick_row.size)
+    if scratch is None:
+        starts, ends = np.zeros(n_actions * nr * (n_out + 1)), np.zeros(n_actions * nr * (n_out + 1))
+        touched, out = np.zeros(n_actions * nr, np.bool_), np.empty(n_res)
+    else:
+        starts, ends, touched, out = scratch.arrays(n_actions * nr * (n_out + 1), n_actions * nr, n_res)
     # compiled loop (see tvpomdp_hil.kernels for why); imported here so that a process that never
     # plans does not import numba
     from .kernels import crossing_runs
 
-    out = crossing_runs(
-        uc, np.ascontiguousarray(du, dtype=float), dv, fl, frac, cu, cv, L, np.abs(cu) > 1e-12,
-        np.abs(cv) > 1e-12, np.ascontiguousarray(wps),
-        np.ascontiguousarray(waypoint_values, dtype=float), np.ascontiguousarray(outcome_weight, dtype=float),
-        np.ascontiguousarray(outcome_action, dtype=np.int64), np.ascontiguousarray(radii),
-        np.ascontiguousarray(offsets, dtype=float), float(grid.v0), float(c), int(nc), int(n_actions), cols,
-        np.ascontiguousarray(pick_row), np.ascontiguousarray(pick_col),
+    m = moves
+    res = crossing_runs(
+        uc, m.du, m.dv, m.fl, m.frac, m.cu, m.cv, m.length, m.ok_u, m.ok_v, np.ascontiguousarray(wps),
+        np.ascontiguousarray(waypoint_values, dtype=float), m.weight, m.action, np.ascontiguousarray(radii),
+        m.offsets, float(grid.v0), float(c), int(nc), int(n_actions), cols,
+        np.ascontiguousarray(pick_row), np.ascontiguousarray(pick_col), starts, ends, touched, out,
     )
-    return out.reshape(shape)
+    return res.reshape(shape)
 
 
 def step_cost_cells(

@@ -27,10 +27,12 @@ from ..belief import GridBelief
 from ..evidence import DEFAULT_HEADING_GAIN
 from ..missions import Mission, check_flyable
 from ..model import (
+    CrossingScratch,
     Grid,
     LegFrame,
     Stencil,
     TransitionModel,
+    crossing_moves,
     deviation_quadrature,
     splat_stencil,
     waypoint_crossing_rewards,
@@ -472,6 +474,7 @@ class GridTVPOMDP:
         self._layout: LocalLayout | None = None
         self._shared: dict[tuple, tuple] = {}
         self._near_cache: dict[tuple, tuple] = {}  # near_waypoints' part per leg and frame
+        self._crossing_scratch = CrossingScratch()  # crossing_rewards' work arrays, reused per call
 
     @property
     def max_leg_m(self) -> float:
@@ -762,23 +765,28 @@ class GridTVPOMDP:
                     moves, 0.0, self.profile.decision_step_s, self.profile.dynamics.yaw_rate_max_rad_s,
                     DEFAULT_HEADING_GAIN.get(self.profile.frame, 1.0),
                 )
-            hit = (displacements, outcome_action, outcome_weight, moves, mix, offsets)
+            # each distinct move its own result row, with its per-move set-up built once here
+            own_row, unit = np.arange(moves.shape[0]), np.ones(moves.shape[0])
+            setup = crossing_moves(moves, own_row, unit, self.cell, offsets)
+            hit = (displacements, outcome_action, outcome_weight, moves, mix, offsets, own_row, unit, setup)
             if len(self._shared) >= 8:
                 self._shared.clear()
             self._shared[key] = hit
-        moves, mix, offsets = hit[3], hit[4], hit[5]
+        moves, mix, offsets, own_row, unit, setup = hit[3:]
+        U = moves.shape[0]
+        # the per-move results go straight into the mix: their work arrays are reused (CrossingScratch)
         if at is not None:
             columns, col_of = np.unique(at[1], return_inverse=True)
             per_move = waypoint_crossing_rewards(
-                u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
-                waypoints_uv, waypoint_values, self.aim_radii_m, offsets, columns, (at[0], col_of.ravel()),
+                u_rows, grid, moves, own_row, unit, U, waypoints_uv, waypoint_values, self.aim_radii_m,
+                offsets, columns, (at[0], col_of.ravel()), moves=setup, scratch=self._crossing_scratch,
             )
             return _mix(mix, per_move)
         per_move = waypoint_crossing_rewards(
-            u_rows, grid, moves, np.arange(moves.shape[0]), np.ones(moves.shape[0]), moves.shape[0],
-            waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
+            u_rows, grid, moves, own_row, unit, U, waypoints_uv, waypoint_values, self.aim_radii_m, offsets,
+            moves=setup, scratch=self._crossing_scratch,
         )
-        return _mix(mix, per_move.reshape(moves.shape[0], -1)).reshape(n_actions, *per_move.shape[1:])
+        return _mix(mix, per_move.reshape(U, -1)).reshape(n_actions, *per_move.shape[1:])
 
     # ------------------------------------------------------------------------------------ backups
 
