@@ -352,7 +352,7 @@ def test_crossing_scratch_and_moves_give_the_fresh_result() -> None:
         got = model.waypoint_crossing_rewards(*args, **extra, moves=setup, scratch=scratch)
         assert np.array_equal(got, want)
         nonzero += int(np.count_nonzero(got))
-        s, e, touched, _ = scratch.arrays(0, 0, 0)
+        s, e, touched, _, _ = scratch.arrays(0, 0, 0)
         assert not s.any() and not e.any() and not touched.any()
     assert nonzero > 0
     with pytest.raises(ValueError, match="moves were built from other"):

@@ -94,7 +94,7 @@ def crossing_runs(
     wps: np.ndarray, wp_values: np.ndarray, weight: np.ndarray, action: np.ndarray,
     radii: np.ndarray, seg_off: np.ndarray, v0: float, c: float, nc: int, n_actions: int,
     columns: np.ndarray, pick_row: np.ndarray, pick_col: np.ndarray,
-    starts: np.ndarray, ends: np.ndarray, touched: np.ndarray, out: np.ndarray,
+    starts: np.ndarray, ends: np.ndarray, touched: np.ndarray, out: np.ndarray, spans_buf: np.ndarray,
 ) -> np.ndarray:
     """The result of :func:`tvpomdp_hil.model.waypoint_crossing_rewards`, flat:
     ``(n_actions · n_rows · n_out,)``, the running sum of the runs' starts and ends; or, with
@@ -107,12 +107,14 @@ def crossing_runs(
     backward, by outcome, waypoint and row, the order of the numpy form's flat batch, and added to
     two accumulators (run starts, run ends) as its two ``bincount`` calls do. ``seg_off`` ``(K, 2)``
     moves each segment for the radius test (zeros: none); ``columns`` (sorted, distinct; empty: every
-    column) cuts each run to those columns.
+    column) cuts each run to those columns, by a table of the numpy form's ``searchsorted`` results
+    for every column of the grid (a lookup instead of a bisection per run).
 
     Work arrays from the caller, reused across calls (fresh ones this size would be fresh pages, see
     :class:`tvpomdp_hil.model.CrossingScratch`): ``starts``, ``ends`` (at least ``n_actions · n_rows ·
     (n_out + 1)``) and ``touched`` (at least ``n_actions · n_rows``) all zero on entry, and left zero
-    again; the result is written to the front of ``out`` (at least its size), and that view returned.
+    again; ``spans_buf`` (int, at least ``4 · K · W``) holds the rows' spans; the result is written to
+    the front of ``out`` (at least its size), and that view returned.
     """
     nr = uc.size
     n_rad = radii.size
@@ -120,7 +122,19 @@ def crossing_runs(
     n_out = columns.size if cut else nc
     # touched: the row blocks that any run starts or ends in
     K, W = du.size, wps.shape[0]
-    spans = np.empty((2, 2, K, W), np.int64)
+    n_res = n_actions * (pick_row.size if pick_row.size > 0 else nr * n_out)
+    n_acc = n_actions * nr * (n_out + 1)
+    if min(starts.size, ends.size) < n_acc or touched.size < n_actions * nr or out.size < n_res:
+        raise ValueError("crossing_runs: work arrays smaller than the call needs")
+    spans = spans_buf[: 4 * K * W].reshape((2, 2, K, W))
+    # the column cut: the first output column at or after grid column j (j = 0..nc), and the number
+    # of output columns at or before it (j = -1..nc-1, at j + 1): searchsorted left / right
+    first_from = np.empty(nc + 1, np.int64)
+    upto = np.empty(nc + 1, np.int64)
+    if cut:
+        for j in range(nc + 1):
+            first_from[j] = _count_below(columns, j, False)
+            upto[j] = _count_below(columns, j - 1, True)
     for w in range(W):
         uw = wps[w, 0]
         at_w = np.searchsorted(uc, uw)
@@ -134,30 +148,35 @@ def crossing_runs(
         for d in range(2):
             forward = d == 0
             for k in range(K):
+                # the move's values as locals: the stores below may alias the inputs for all the
+                # compiler knows, and would make it reload them per crossing
+                fl_k, frac_k, du_k, dv_k, cu_k, cv_k, L_k = fl[k], frac[k], du[k], dv[k], cu[k], cv[k], L[k]
+                ok_u_k, ok_v_k, off_u, off_v = ok_u[k], ok_v[k], seg_off[k, 0], seg_off[k, 1]
+                w_k, block_k = weight[k], action[k] * nr
                 for w in range(W):
+                    uw, vw, value = wps[w, 0], wps[w, 1], wp_values[w]
                     for row in range(spans[d, 0, k, w], spans[d, 1, k, w]):
-                        x = wps[w, 0] - uc[row]
+                        x = uw - uc[row]
                         if forward:
-                            share = 1.0 if x <= fl[k] * c + 1e-9 else frac[k]
+                            share = 1.0 if x <= fl_k * c + 1e-9 else frac_k
                         else:
-                            share = -1.0 if x > (fl[k] + 1.0) * c + 1e-9 else -(1.0 - frac[k])
+                            share = -1.0 if x > (fl_k + 1.0) * c + 1e-9 else -(1.0 - frac_k)
                         if share == 0.0:
                             continue
-                        lo, hi = _capsule(x - seg_off[k, 0], r, du[k], dv[k], cu[k], cv[k], L[k], ok_u[k], ok_v[k])
-                        lo += seg_off[k, 1]
-                        hi += seg_off[k, 1]
-                        vw = wps[w, 1]
+                        lo, hi = _capsule(x - off_u, r, du_k, dv_k, cu_k, cv_k, L_k, ok_u_k, ok_v_k)
+                        lo += off_v
+                        hi += off_v
                         jl = math.ceil((vw - hi - v0) / c - 0.5 - 1e-9)
                         jh = math.floor((vw - lo - v0) / c - 0.5 + 1e-9)
                         j_lo = int(min(max(jl, 0.0), float(nc)))
                         j_hi = int(min(max(jh, -1.0), float(nc - 1)))
                         if not (j_lo <= j_hi and lo <= hi):
                             continue
-                        val = weight[k] * share * wp_values[w] / n_rad
-                        base = (action[k] * nr + row) * (n_out + 1)
+                        val = w_k * share * value / n_rad
+                        base = (block_k + row) * (n_out + 1)
                         if cut:
-                            j_lo = _count_below(columns, j_lo, False)
-                            j_hi = _count_below(columns, j_hi, True) - 1
+                            j_lo = first_from[j_lo]
+                            j_hi = upto[j_hi + 1] - 1
                         starts[base + j_lo] += val
                         ends[base + j_hi + 1] += val
                         touched[base // (n_out + 1)] = True
@@ -641,9 +660,9 @@ def warm_up() -> None:
     ``int`` and ``float`` scalars, as the planners' own calls)."""
     f, i, b = np.zeros(4), np.zeros(4, np.int64), np.zeros(4, np.bool_)
     f2, i2 = np.zeros((2, 2)), np.zeros((2, 2), np.int64)
-    crossing_runs(  # work arrays sized for these 4 rows, 1 action, 4 columns, 4 picks
+    crossing_runs(  # work arrays sized for these 4 rows, 1 action, 4 columns, 4 picks, 4 moves, 2 waypoints
         f, f, f, f, f, f, f, f, b, b, f2, f, f, i[:2], f, f2, 0.0, 1.0, 2, 1, i, i, i,
-        np.zeros(20), np.zeros(20), np.zeros(4, np.bool_), np.empty(16),
+        np.zeros(20), np.zeros(20), np.zeros(4, np.bool_), np.empty(16), np.empty(32, np.int64),
     )
     backup_max(f, i, i[:1], i2, f2, i[:2], i2, f2, f2, f2, i[:2], 0.5)
     lo, hi = row_hull(i[:1], 2, 2)

@@ -506,16 +506,19 @@ class CrossingScratch:
         self._ends = np.zeros(0)
         self._touched = np.zeros(0, np.bool_)
         self._out = np.empty(0)
+        self._spans = np.empty(0, np.int64)
 
-    def arrays(self, n_acc: int, n_blocks: int, n_res: int) -> tuple[np.ndarray, ...]:
-        """``(starts, ends, touched, out)`` of at least these sizes (grown, zeroed, when short)."""
+    def arrays(self, n_acc: int, n_blocks: int, n_res: int, n_spans: int = 0) -> tuple[np.ndarray, ...]:
+        """``(starts, ends, touched, out, spans)`` of at least these sizes (grown, zeroed, when short)."""
         if self._starts.size < n_acc:
             self._starts, self._ends = np.zeros(n_acc), np.zeros(n_acc)
         if self._touched.size < n_blocks:
             self._touched = np.zeros(n_blocks, np.bool_)
         if self._out.size < n_res:
             self._out = np.empty(n_res)
-        return self._starts, self._ends, self._touched, self._out
+        if self._spans.size < n_spans:
+            self._spans = np.empty(n_spans, np.int64)
+        return self._starts, self._ends, self._touched, self._out, self._spans
 
 
 def waypoint_crossing_rewards(
@@ -585,11 +588,12 @@ def waypoint_crossing_rewards(
     none = np.zeros(0, np.int64)
     pick_row, pick_col = (none, none) if pick is None else (np.asarray(p, dtype=np.int64).ravel() for p in pick)
     n_res = n_actions * (nr * n_out if pick is None else pick_row.size)
+    n_acc, n_spans = n_actions * nr * (n_out + 1), 4 * moves.du.size * wps.shape[0]
     if scratch is None:
-        starts, ends = np.zeros(n_actions * nr * (n_out + 1)), np.zeros(n_actions * nr * (n_out + 1))
-        touched, out = np.zeros(n_actions * nr, np.bool_), np.empty(n_res)
+        starts, ends, touched = np.zeros(n_acc), np.zeros(n_acc), np.zeros(n_actions * nr, np.bool_)
+        out, spans = np.empty(n_res), np.empty(n_spans, np.int64)
     else:
-        starts, ends, touched, out = scratch.arrays(n_actions * nr * (n_out + 1), n_actions * nr, n_res)
+        starts, ends, touched, out, spans = scratch.arrays(n_acc, n_actions * nr, n_res, n_spans)
     # compiled loop (see tvpomdp_hil.kernels for why); imported here so that a process that never
     # plans does not import numba
     from .kernels import crossing_runs
@@ -599,7 +603,7 @@ def waypoint_crossing_rewards(
         uc, m.du, m.dv, m.fl, m.frac, m.cu, m.cv, m.length, m.ok_u, m.ok_v, np.ascontiguousarray(wps),
         np.ascontiguousarray(waypoint_values, dtype=float), m.weight, m.action, np.ascontiguousarray(radii),
         m.offsets, float(grid.v0), float(c), int(nc), int(n_actions), cols,
-        np.ascontiguousarray(pick_row), np.ascontiguousarray(pick_col), starts, ends, touched, out,
+        np.ascontiguousarray(pick_row), np.ascontiguousarray(pick_col), starts, ends, touched, out, spans,
     )
     return res.reshape(shape)
 
