@@ -59,6 +59,15 @@ TIE_BREAK = 1e-3  # share of the uncut value-to-go kept under a time limit: prog
 MIN_VALUE_RATIO = 1e-6  # a waypoint's discounted value at the start of its leg, at least (see max_leg_m)
 
 
+def _gamma_pow(g: float, x: np.ndarray) -> np.ndarray:
+    """``g ** x`` for an array ``x``, as ``exp(x · ln g)`` for ``0 < g``: numpy's vectorised ``exp`` is
+    ~3.5x faster than its ``pow`` on the USV's ~5 100 padded cells (the layout's costliest calls), and
+    agrees with it to a few 1e-16 relative at the terminal's exponents; ``g ≤ 0`` takes ``**``."""
+    if g <= 0.0:
+        return g**x
+    return np.exp(x * math.log(g))
+
+
 def T_schedule(T_hat: float, slope: float, horizon: int, delta_max: float) -> np.ndarray:
     """``T`` assumed for steps ``0..horizon-1``: ``T̂ + k·slope``, ``|slope| ≤ Δmax``, clipped to [0, 1]."""
     s = float(np.clip(slope, -delta_max, delta_max))
@@ -599,9 +608,9 @@ class GridTVPOMDP:
             # (every cell's distance outside H_safe, for a mission without a corridor)
             nz = steps != 0.0
             if nz.all():
-                return (1.0 - g**steps) / (1.0 - g)
+                return (1.0 - _gamma_pow(g, steps)) / (1.0 - g)
             out = np.zeros_like(steps)
-            out[nz] = (1.0 - g ** steps[nz]) / (1.0 - g)
+            out[nz] = (1.0 - _gamma_pow(g, steps[nz])) / (1.0 - g)
             return out
 
         kappa = self.waypoint_value / self.geometry.mean_spacing_m
@@ -623,7 +632,7 @@ class GridTVPOMDP:
             f = grid.frame
             togo = cell_distances(padded.u_centres, padded.v_centres, f.axes, f.origin, wps[target])
             n_rem = (togo + self._stations[-1] - self._stations[row_target]) / self.step_len_m
-            future = g ** (togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
+            future = _gamma_pow(g, togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
         else:
             # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
             # the distance-to-go is the path length left from the cell's nearest point of the path, or,
@@ -631,7 +640,7 @@ class GridTVPOMDP:
             n_rem = (
                 met.remaining_m if self.geodesic is None else self.geodesic(padded.centres_enu().reshape(-1, 2))
             ) / self.step_len_m
-            future = g**n_rem * rw.goal
+            future = _gamma_pow(g, n_rem) * rw.goal
         terminal = (
             rw.safe_step * G(n_rem)
             + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
