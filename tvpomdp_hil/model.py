@@ -509,15 +509,18 @@ class CrossingScratch:
         self._spans = np.empty(0, np.int64)
 
     def arrays(self, n_acc: int, n_blocks: int, n_res: int, n_spans: int = 0) -> tuple[np.ndarray, ...]:
-        """``(starts, ends, touched, out, spans)`` of at least these sizes (grown, zeroed, when short)."""
+        """``(starts, ends, touched, out, spans)`` of at least these sizes: one that is short is
+        replaced by a zeroed one of at least twice its size, so that calls whose sizes vary (the root's
+        support) grow them a few times, not on every new maximum."""
         if self._starts.size < n_acc:
-            self._starts, self._ends = np.zeros(n_acc), np.zeros(n_acc)
+            n = max(n_acc, 2 * self._starts.size)
+            self._starts, self._ends = np.zeros(n), np.zeros(n)
         if self._touched.size < n_blocks:
-            self._touched = np.zeros(n_blocks, np.bool_)
+            self._touched = np.zeros(max(n_blocks, 2 * self._touched.size), np.bool_)
         if self._out.size < n_res:
-            self._out = np.empty(n_res)
+            self._out = np.empty(max(n_res, 2 * self._out.size))
         if self._spans.size < n_spans:
-            self._spans = np.empty(n_spans, np.int64)
+            self._spans = np.empty(max(n_spans, 2 * self._spans.size), np.int64)
         return self._starts, self._ends, self._touched, self._out, self._spans
 
 
