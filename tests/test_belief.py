@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tvpomdp_hil.belief import GridBelief, resample_mass
+from tvpomdp_hil.belief import DEVIATION_FLOOR, GridBelief, resample_mass
 from tvpomdp_hil.model import Grid, LegFrame, TransitionModel, gps_likelihood, kernel_matrix
 from tvpomdp_hil.profiles import load_profile
 
@@ -36,7 +36,8 @@ def test_filter_matches_dense_brute_force_update() -> None:
         T = float(rng.uniform(0.2, 1.0))
         ref = 0.4 + float(rng.uniform(-0.3, 0.3))  # the action's leg differs from the filter's frame
         b.predict(a, T, ref)
-        K = kernel_matrix(big, tm.stencil(a, T, ref - 0.4)).toarray()
+        # the filter's floor on the deviated weight (T up to 1 here, so it binds in some steps)
+        K = kernel_matrix(big, tm.stencil(a, min(T, 1.0 - DEVIATION_FLOOR), ref - 0.4)).toarray()
         assert K[:-1, -1].max() < 1e-15 or dense @ K[:-1, -1] < 1e-12  # nothing leaves the big grid
         dense = dense @ K[:-1, :-1]
         truth = truth + 1.3 * np.array([math.cos(ref), math.sin(ref)])
@@ -85,6 +86,31 @@ def test_whole_cell_shift_is_exact_and_rotation_keeps_the_mean() -> None:
     assert b.grid.frame.bearing_rad == 1.2
     assert b.probs.sum() == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_allclose(b.mean_enu, m0, atol=0.05)
+
+
+def test_belief_follows_a_slipped_vehicle_even_when_told_no_slip_happens() -> None:
+    """At ``T̂ = 1`` the prediction still has the floor's spread, so the fixes of a vehicle whose track
+    was rotated by the clip (10 deg over 19.8 m: 3.4 m sideways) pull the belief onto it; with no
+    floor the belief stays on the nominal move, metres from the truth."""
+    p = load_profile("turtlebot")
+    tm = TransitionModel(p.actions, 90.0, 0.5, math.radians(5.0), math.radians(10.0), n_quad=15)
+    straight = max((a for a in tm.actions if a.course_offset_rad == 0.0), key=lambda a: a.speed_mps).index
+    move = tm.displacement_m(straight)
+    rng = np.random.default_rng(7)
+    errors = {}
+    for floor in (0.0, DEVIATION_FLOOR):
+        b = GridBelief.from_fix(tm, np.zeros(2), 0.47, 40.0)
+        b.deviation_floor = floor
+        truth = np.zeros(2)
+        c, s = math.cos(math.radians(10.0)), math.sin(math.radians(10.0))
+        slipped = np.array([c * move[0] - s * move[1], s * move[0] + c * move[1]])
+        for _ in range(3):
+            truth = truth + slipped
+            b.predict(straight, 1.0, 0.0)
+            b.update(truth + rng.normal(0.0, 0.47, 2), 0.47)
+        errors[floor] = float(np.hypot(*(b.mean_enu - truth)))
+    assert errors[DEVIATION_FLOOR] < 1.0  # followed: within about two GPS σ of the averaged fix
+    assert errors[0.0] > 2.0  # without the floor: lost
 
 
 def test_prediction_near_the_edge_keeps_all_mass() -> None:

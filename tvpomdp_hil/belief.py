@@ -45,10 +45,16 @@ import numpy as np
 from .model import Grid, LegFrame, TransitionModel, gps_likelihood
 from .profiles import VehicleProfile
 
-__all__ = ["FixUpdate", "GridBelief"]
+__all__ = ["DEVIATION_FLOOR", "FixUpdate", "GridBelief"]
 
 _TINY = 1e-300
 _DUST = 1e-12  # relative to the peak, after an update
+# The least weight the prediction gives the deviated stencil, whatever T̂ says: a real vehicle always has
+# some unmodelled motion, and a prediction with no spread beyond the nominal move's bilinear split (T̂ → 1)
+# is one the fixes cannot move, so a slipped vehicle would be lost. 0.05 from a measurement of the
+# belief's error against truth (bench/bench_belief_floor.py; figures in bench/task_candidates/README.md).
+# Only the filter uses it; the planner's kernels keep T̂ as it is.
+DEVIATION_FLOOR = 0.05
 
 
 @dataclass(frozen=True)
@@ -113,7 +119,12 @@ def resample_mass(src: Grid, probs: np.ndarray, dst: Grid) -> np.ndarray:
 
 
 class GridBelief:
-    """A probability mass over the cells of ``grid`` (``probs`` shaped ``grid.shape``, summing to one)."""
+    """A probability mass over the cells of ``grid`` (``probs`` shaped ``grid.shape``, summing to one).
+
+    ``deviation_floor`` (class attribute, default :data:`DEVIATION_FLOOR`): the least weight of the
+    deviated stencil in :meth:`predict`."""
+
+    deviation_floor: float = DEVIATION_FLOOR
 
     def __init__(self, model: TransitionModel, grid: Grid, probs: np.ndarray) -> None:
         p = np.asarray(probs, dtype=float)
@@ -173,7 +184,8 @@ class GridBelief:
     # ---------------------------------------------------------------- filter
 
     def predict(self, action_index: int, T_hat: float, reference_bearing_rad: float) -> None:
-        """Push the belief through ``T̂·N_a + (1−T̂)·D_a`` for one decision step.
+        """Push the belief through ``(1−w)·N_a + w·D_a``, ``w = max(1−T̂, deviation_floor)``, for one
+        decision step (:data:`DEVIATION_FLOOR`: the prediction keeps a spread the fixes can move).
 
         ``reference_bearing_rad`` is the bearing (ENU) the action's course offset was relative to.
         """
@@ -188,7 +200,8 @@ class GridBelief:
         nzc = np.flatnonzero(self.probs.any(axis=0))
         r0, r1, c0, c1 = int(nzr[0]), int(nzr[-1]) + 1, int(nzc[0]), int(nzc[-1]) + 1
         block = self.probs[r0:r1, c0:c1]
-        for st, weight in ((nom, T_hat), (dev, 1.0 - T_hat)):
+        w_dev = max(1.0 - T_hat, self.deviation_floor)
+        for st, weight in ((nom, 1.0 - w_dev), (dev, w_dev)):
             if weight == 0.0:
                 continue
             for di, dj, w in zip(st.di.tolist(), st.dj.tolist(), st.w.tolist(), strict=True):

@@ -66,6 +66,8 @@ class SimStep:
     east_m: float  # true position at the decision
     north_m: float
     next_waypoint: int  # the brain's target index (its progress on the estimate)
+    belief_east_m: float = math.nan  # the belief's mean at the decision (after the step's fixes)
+    belief_north_m: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -158,10 +160,11 @@ def simulate(
         fix = pos + noise_rng.normal(0.0, sigma, 2)
         out = brain.on_fix(t, float(fix[0]), float(fix[1]))
         if out.accepted and out.decision_due:
-            rec = brain.decide(t).decision
+            out_step = brain.decide(t)
+            rec, bel = out_step.decision, out_step.belief
             errors.append(abs(rec.T_hat - T_true))
             steps.append(SimStep(t, T_true, rec.T_hat, rec.action_index, rec.course_rad, rec.speed_mps,
-                                 float(pos[0]), float(pos[1]), rec.next_waypoint))
+                                 float(pos[0]), float(pos[1]), rec.next_waypoint, bel.mean_e_m, bel.mean_n_m))
             truth.step(float(pos[0]), float(pos[1]))
             course_cmd, speed_cmd, t_cmd, heading_at_cmd = rec.course_rad, rec.speed_mps, t, heading
         if brain.done:  # checked after the fix's decision, as the controller's loop does
