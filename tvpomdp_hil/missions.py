@@ -7,8 +7,9 @@
   a centreline (``shape``: one S-bend, a zig-zag of straight legs, a meander of semicircles, or a
   chain of forks, each a narrow straight channel beside a wide longer detour, whose centreline
   segments carry their own half-widths); everything else is ``H_unsafe``. ``value_to_go`` says what the rover planner steers by: the path
-  length along the guidance waypoints (``"centreline"``, the default) or the shortest route through
-  ``H_safe`` (``"geodesic"``, :mod:`tvpomdp_hil.planning.geodesic`).
+  length along the guidance waypoints (``"centreline"``, the default), the shortest route through
+  ``H_safe`` (``"geodesic"``, :mod:`tvpomdp_hil.planning.geodesic`) or the expected return to go of
+  the rover's MDP under ``T̂`` over the whole corridor (``"risk"``, :mod:`tvpomdp_hil.planning.risk_to_go`).
 
 Pure geometry; reading and writing mission files (QGC ``.plan``, WPL 110) lives with the edges.
 """
@@ -33,7 +34,8 @@ class Mission:
     corridor_centerline: np.ndarray | None = None  # (M, 2)
     corridor_half_width_m: float = 0.0
     # the rover planner's distance-to-go in a corridor: "centreline" (path length along the guidance
-    # waypoints) or "geodesic" (shortest route through H_safe, planning/geodesic.py)
+    # waypoints), "geodesic" (shortest route through H_safe, planning/geodesic.py) or "risk" (the rover
+    # MDP's expected return to go under T̂, planning/risk_to_go.py; goal-only, as geodesic)
     value_to_go: str = "centreline"
     # per centreline segment, its own half-width (m); None: every segment has corridor_half_width_m.
     # H_safe is then the union of the segments' bands (a fork's channel narrower than its detour)
@@ -107,7 +109,7 @@ class Mission:
         return np.any(self._segment_distances(pts) <= self.segment_half_widths(), axis=-1)
 
 
-VALUE_TO_GO = ("centreline", "geodesic")
+VALUE_TO_GO = ("centreline", "geodesic", "risk")
 FRAMES = ("route", "leg")
 MAX_WAYPOINTS = 10000  # the cap of a built-in track; the planner walks the waypoints still ahead per layout
 
@@ -185,7 +187,7 @@ def _guided_corridor(centre: np.ndarray, width_m: float, spacing_m: float, value
     it in between; with the geodesic one, the
     goal alone (the paper's rover task scores only the goal, and the scorer's in-order rule would
     charge a route that cuts a bend for passing centreline waypoints it never needed)."""
-    if value_to_go == "geodesic":
+    if value_to_go in ("geodesic", "risk"):
         return Mission("corridor", centre[-1:].copy(), centre[0].copy(), centre, width_m / 2.0, value_to_go)
     d = np.diff(centre, axis=0)
     heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
@@ -251,8 +253,8 @@ def fork_corridor_mission(
     the centreline value-to-go would follow the retraced line, so only ``"geodesic"`` is accepted."""
     if legs < 1:
         raise ValueError(f"legs must be at least 1, got {legs}")
-    if value_to_go != "geodesic":
-        raise ValueError("a fork corridor needs value_to_go = 'geodesic' (its centreline retraces itself)")
+    if value_to_go not in ("geodesic", "risk"):
+        raise ValueError("a fork corridor needs value_to_go = 'geodesic' or 'risk' (its centreline retraces itself)")
     if not 0.0 < channel_width_m < width_m:
         raise ValueError(f"channel_width_m must be in (0, width_m = {width_m}), got {channel_width_m}")
     if not bend_m > 0.5 * (width_m + channel_width_m):
@@ -312,8 +314,8 @@ def _corridor_from_table(tbl: Table) -> Mission:
     if tbl.has("channel_width_m") and shape != "forks":
         raise tbl.error("channel_width_m", f"is a field of the forks corridor; this corridor's shape is {shape}")
     if shape == "forks":
-        if value_to_go != "geodesic":
-            raise tbl.error("value_to_go", "a forks corridor is planned on the geodesic value-to-go only")
+        if value_to_go not in ("geodesic", "risk"):
+            raise tbl.error("value_to_go", "a forks corridor is planned on the geodesic or risk value-to-go only")
         try:
             return fork_corridor_mission(
                 length, width, tbl.number("channel_width_m", lo=0.1), tbl.number("bend_m", lo=0.1),
@@ -330,7 +332,7 @@ def _corridor_from_table(tbl: Table) -> Mission:
     if tbl.has("legs"):
         raise tbl.error("legs", "is a field of the zigzag and meander corridors; this corridor's shape is s-bend")
     m = corridor_mission(length, width, bend, spacing)
-    wps = m.waypoints[-1:] if value_to_go == "geodesic" else m.waypoints  # the goal alone, as _guided_corridor
+    wps = m.waypoints[-1:] if value_to_go in ("geodesic", "risk") else m.waypoints  # the goal alone, as _guided_corridor
     return Mission(m.kind, wps, m.start, m.corridor_centerline, m.corridor_half_width_m, value_to_go)
 
 

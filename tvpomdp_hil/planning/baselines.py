@@ -161,7 +161,7 @@ class _GridPlanning:
     def _context(
         self, belief: GridBelief, progress: MissionProgress, T_seq: np.ndarray, t_s: float | None = None
     ) -> _Context:
-        local = self._problem().local(belief, progress, t_s=t_s)
+        local = self._problem().local(belief, progress, t_s=t_s, T_hat=float(T_seq[0]))
         return _Context(*(getattr(local, f.name) for f in fields(LocalModel)), T_seq=T_seq)
 
     def _layered_values(self, ctx: _Context, policy: np.ndarray | None = None) -> tuple[list, list]:

@@ -163,7 +163,7 @@ class MPSEPlanner:
             return Decision(
                 a.index, 0.0, None, _wrap(beta + a.course_offset_rad), a.speed_mps, beta, {"done": True}
             )
-        lay = pb.layout_for(belief, progress, beta, float(t_s))
+        lay = pb.layout_for(belief, progress, beta, float(t_s), T_hat=float(T_hat))
         cells, weights = pb.support(belief.resampled(lay.grid).ravel())
         q = qmdp_root_q(pb, lay, cells, weights, T_seq)
         best = int(np.argmax(q))

@@ -40,6 +40,7 @@ from ..progress import MissionProgress
 from .base import reference_bearing
 from .geodesic import CorridorGeodesic
 from .geometry import PathGeometry, PathMetrics, bilinear_upsample_matrix
+from .risk_to_go import CorridorRiskToGo
 
 __all__ = [
     "MIN_VALUE_RATIO",
@@ -406,7 +407,7 @@ class GridTVPOMDP:
         # the mission's choice of distance-to-go in a corridor (the centreline's path length by default)
         self.geodesic = (
             CorridorGeodesic(mission)
-            if mission.value_to_go == "geodesic" and mission.corridor_centerline is not None
+            if mission.value_to_go in ("geodesic", "risk") and mission.corridor_centerline is not None
             else None
         )
         self.deep = _deep_action_set(profile, self.deep_speeds)
@@ -465,6 +466,11 @@ class GridTVPOMDP:
         self._coarse_j, self._coarse_Mj = bilinear_upsample_matrix(self.pw, 2)
         self._layout: LocalLayout | None = None
         self._shared: dict[tuple, tuple] = {}
+        # value_to_go = "risk": the rover MDP's expected return to go under T̂ replaces the terminal value
+        self.risk_to_go = (
+            CorridorRiskToGo(mission, profile, discount=self.gamma, aim_radii_m=self.aim_radii_m)
+            if mission.value_to_go == "risk" else None
+        )
 
     @property
     def max_leg_m(self) -> float:
@@ -523,12 +529,15 @@ class GridTVPOMDP:
         return max(0.0, left_s) * self.step_len_m / self.step_s
 
     def layout_for(
-        self, belief: GridBelief, progress: MissionProgress, beta: float, t_s: float | None = None
+        self, belief: GridBelief, progress: MissionProgress, beta: float, t_s: float | None = None,
+        T_hat: float | None = None,
     ) -> LocalLayout:
         """The window around the belief's mean in the leg frame of bearing ``beta`` (rad), with its
         rewards and terminal heuristic (for a decision at mission time ``t_s``: what the time limit
         leaves reachable, :meth:`reach_m`); reused while the placement, progress and the binding part
-        of that reach stay the same."""
+        of that reach stay the same. With ``value_to_go = "risk"`` the terminal value is
+        :class:`~tvpomdp_hil.planning.risk_to_go.CorridorRiskToGo` under ``T_hat``'s bucket (required
+        then, and part of the reuse key)."""
         k = progress.next_index
         origin = self.mission.start if k == 0 else self.mission.waypoints[k - 1]
         frame = LegFrame(np.asarray(origin, float), beta)
@@ -544,7 +553,12 @@ class GridTVPOMDP:
                 reach = None
             else:
                 reach = round(reach / self.cell) * self.cell  # whole cells: layouts are reused within one
-        key = (k, beta, grid.u0, grid.v0, reach)
+        risk_T = None
+        if self.risk_to_go is not None:  # the terminal value depends on T̂'s bucket
+            if T_hat is None:
+                raise ValueError("value_to_go = 'risk' needs T_hat for the layout")
+            risk_T = self.risk_to_go.bucket(float(T_hat)) * self.risk_to_go.T_step
+        key = (k, beta, grid.u0, grid.v0, reach, risk_T)
         if self._layout is not None and self._layout.key == key:
             return self._layout
         self._layout = self._build_layout(key, grid, progress, reach)
@@ -613,6 +627,8 @@ class GridTVPOMDP:
             - kappa * met.cross_track_m
         )
         done = np.repeat(~left, padded.n_cross)
+        if self.risk_to_go is not None:
+            terminal = self.risk_to_go(pts, min(1.0, key[-1]))
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
         # rows past the last near station before a turn the held frame cannot follow (beyond the
@@ -765,14 +781,15 @@ class GridTVPOMDP:
         return progress.done or progress.next_index >= len(self.mission.waypoints)
 
     def local(
-        self, belief: GridBelief, progress: MissionProgress, beta: float | None = None, t_s: float | None = None
+        self, belief: GridBelief, progress: MissionProgress, beta: float | None = None, t_s: float | None = None,
+        T_hat: float | None = None,
     ) -> LocalModel:
         """The decision's :class:`LocalModel` at mission time ``t_s``: the layout around the belief's mean
         in the frame of ``beta`` (default :meth:`reference_bearing`), the belief's support on it and the
-        live cells."""
+        live cells (``T_hat``: as :meth:`layout_for`)."""
         if beta is None:
             beta = self.reference_bearing(belief, progress)
-        lay = self.layout_for(belief, progress, beta, t_s)
+        lay = self.layout_for(belief, progress, beta, t_s, T_hat)
         cells, weights = self.support(belief.resampled(lay.grid).ravel())
         g = lay.grid
         mg = self.margin
