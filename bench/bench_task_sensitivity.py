@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--T", default="0.1,0.5,0.9,1.0", help="comma-separated values T-hat is held at")
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
+    ap.add_argument("--per-seed", action="store_true", help="also print every run's metric, by seed")
     ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                     help="a numeric planner option for every row, e.g. discount=0.99 (repeatable)")
     a = ap.parse_args(argv)
@@ -77,11 +78,12 @@ def main(argv: list[str] | None = None) -> None:
         cpu = np.mean([c for _, c in out])
         print(f"{scenario} {options or ''} ({TASK_METRIC[kind][1]}, {a.seeds} seeds, {cpu:.1f} s CPU per run, "
               f"{time.perf_counter() - t0:.0f} s wall)")
-        print(f"  oracle (true T_t)   {metric[0].mean():8.2f}")
+        print(f"  oracle (true T_t)   {metric[0].mean():8.2f}" + (f"   per seed {metric[0].tolist()}" if a.per_seed else ""))
         for i, v in enumerate(values, start=1):
             mean, half, _, _ = paired_difference(dict(enumerate(metric[i])), dict(enumerate(metric[0])))
             hw = f"{half:5.2f}" if half is not None else "  n/a"
-            print(f"  T-hat held at {v:4.2f}  {metric[i].mean():8.2f}   minus oracle {mean:+7.2f} ± {hw} (95 %, paired)")
+            print(f"  T-hat held at {v:4.2f}  {metric[i].mean():8.2f}   minus oracle {mean:+7.2f} ± {hw} (95 %, paired)"
+                  + (f"   per seed {metric[i].tolist()}" if a.per_seed else ""))
 
 
 if __name__ == "__main__":
