@@ -117,3 +117,14 @@ def test_the_planner_uses_it_as_its_terminal_value_under_the_estimate() -> None:
     lo = pb.layout_for(belief, progress, beta, 0.0, T_hat=0.1)
     assert lo is not hi and not np.allclose(lo.terminal[live], hi.terminal[live])
     assert pb.layout_for(belief, progress, beta, 0.0, T_hat=0.11) is lo  # same bucket: the layout is reused
+
+
+def test_a_mission_table_asks_for_it_and_a_track_mission_is_refused() -> None:
+    from tvpomdp_hil.config import Table
+    from tvpomdp_hil.missions import mission_from_table, track_mission
+
+    fork = {k: v for k, v in FORK.items() if k != "value_to_go"}
+    m = mission_from_table(Table({"kind": "corridor", "shape": "forks", "value_to_go": "risk", "frame": "leg", **fork}, "t"))
+    assert m.value_to_go == "risk" and m.frame == "leg" and np.allclose(m.waypoints, [[120.0, 0.0]])
+    with pytest.raises(ValueError, match="needs a corridor mission"):
+        CorridorRiskToGo(track_mission(3, 10.0, 0.0, 100.0), load_profile(PROFILE))

@@ -184,7 +184,7 @@ def _guided_corridor(centre: np.ndarray, width_m: float, spacing_m: float, value
     """A corridor mission around the polyline ``centre`` from its first point to its last (the goal).
     With the centreline value-to-go, guidance waypoints on the centreline at every vertex that turns
     it by more than 10 degrees (a corner, not a chord of an arc) and at most ``spacing_m`` apart along
-    it in between; with the geodesic one, the
+    it in between; with the geodesic or the risk one, the
     goal alone (the paper's rover task scores only the goal, and the scorer's in-order rule would
     charge a route that cuts a bend for passing centreline waypoints it never needed)."""
     if value_to_go in ("geodesic", "risk"):
@@ -250,7 +250,7 @@ def fork_corridor_mission(
     both branches of every fork (channel forward, detour back, the channel again: ``H_safe`` is the
     union of its segments' bands, so retracing a segment changes nothing), each segment with its
     branch's half-width. The goal is the only waypoint (as :func:`_guided_corridor` in geodesic mode);
-    the centreline value-to-go would follow the retraced line, so only ``"geodesic"`` is accepted."""
+    the centreline value-to-go would follow the retraced line, so only ``"geodesic"`` and ``"risk"`` are accepted."""
     if legs < 1:
         raise ValueError(f"legs must be at least 1, got {legs}")
     if value_to_go not in ("geodesic", "risk"):
