@@ -52,7 +52,7 @@ _DUST = 1e-12  # relative to the peak, after an update
 # The least weight the prediction gives the deviated stencil, whatever T̂ says: a real vehicle always has
 # some unmodelled motion, and a prediction with no spread beyond the nominal move's bilinear split (T̂ → 1)
 # is one the fixes cannot move, so a slipped vehicle would be lost. 0.05 from a measurement of the
-# belief's error against truth (bench/bench_belief_floor.py; figures in bench/task_candidates/README.md).
+# belief's error against truth (bench/task_candidates/bench_belief_floor.py; figures in bench/task_candidates/README.md).
 # Only the filter uses it; the planner's kernels keep T̂ as it is.
 DEVIATION_FLOOR = 0.05
 
