@@ -32,7 +32,7 @@ StartSitl = Callable[[Sequence[str]], SitlProcess]
 @pytest.fixture(scope="session", autouse=True)
 def _planner_kernels_compiled() -> None:
     """Compile the planner's numba kernels into their on-disk cache once, before any test: on a fresh
-    checkout the first compile takes ~10 s, which would otherwise fall inside whichever test plans
+    checkout the first compile takes ~15 s of CPU, which would otherwise fall inside whichever test plans
     first (possibly a wall-clock SITL mission, or several controller processes compiling at once)."""
     from tvpomdp_hil.kernels import warm_up
 
