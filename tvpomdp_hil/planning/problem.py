@@ -639,31 +639,33 @@ class GridTVPOMDP:
         left = j0 < near.idx_all.size
         target = near.idx_all[np.minimum(j0, near.idx_all.size - 1)]
         row_target = np.repeat(target, padded.n_cross)
-        if self.waypoint_value > 0.0:
-            from ..kernels import cell_distances  # compiled: one pass, no (P, 2) centres
-
-            wps = np.asarray(self.mission.waypoints, float)
-            f = grid.frame
-            togo = cell_distances(padded.u_centres, padded.v_centres, f.axes, f.origin, wps[target])
-            n_rem = (togo + self._stations[-1] - self._stations[row_target]) / self.step_len_m
-            future = _gamma_pow(g, togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
+        if self.risk_to_go is not None:  # value_to_go = "risk": the rover MDP's return to go replaces the heuristic
+            risk_T = key[-1]  # the key's last entry: T̂'s bucket
+            terminal = self.risk_to_go(padded.centres_enu().reshape(-1, 2), min(1.0, risk_T))
         else:
-            # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
-            # the distance-to-go is the path length left from the cell's nearest point of the path, or,
-            # for a mission whose value_to_go is "geodesic", the shortest route's length through H_safe
-            n_rem = (
-                met.remaining_m if self.geodesic is None else self.geodesic(padded.centres_enu().reshape(-1, 2))
-            ) / self.step_len_m
-            future = _gamma_pow(g, n_rem) * rw.goal
-        terminal = (
-            rw.safe_step * G(n_rem)
-            + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
-            + future
-            - kappa * met.cross_track_m
-        )
+            if self.waypoint_value > 0.0:
+                from ..kernels import cell_distances  # compiled: one pass, no (P, 2) centres
+
+                wps = np.asarray(self.mission.waypoints, float)
+                f = grid.frame
+                togo = cell_distances(padded.u_centres, padded.v_centres, f.axes, f.origin, wps[target])
+                n_rem = (togo + self._stations[-1] - self._stations[row_target]) / self.step_len_m
+                future = _gamma_pow(g, togo / self.step_len_m) * self._reachable_value(row_target, togo, reach_m)
+            else:
+                # only the goal pays (the rover's corridor): its waypoints are guidance on the centreline, so
+                # the distance-to-go is the path length left from the cell's nearest point of the path, or,
+                # for a mission whose value_to_go is "geodesic", the shortest route's length through H_safe
+                n_rem = (
+                    met.remaining_m if self.geodesic is None else self.geodesic(padded.centres_enu().reshape(-1, 2))
+                ) / self.step_len_m
+                future = _gamma_pow(g, n_rem) * rw.goal
+            terminal = (
+                rw.safe_step * G(n_rem)
+                + (rw.unsafe_step - rw.safe_step) * G(met.outside_m / self._lateral_len)
+                + future
+                - kappa * met.cross_track_m
+            )
         done = np.repeat(~left, padded.n_cross)
-        if self.risk_to_go is not None:
-            terminal = self.risk_to_go(padded.centres_enu().reshape(-1, 2), min(1.0, key[-1]))
         terminal = np.where(done, 0.0, terminal)
         step_reward = np.where(done, 0.0, step_reward)
         # rows past the last near station before a turn the held frame cannot follow (beyond the
